@@ -1,0 +1,386 @@
+//! Every number of the robot, the controllers and the rewards, with the paper's values as
+//! defaults (SPEC section 2, Table I).
+//!
+//! All structs deserialize from TOML with unknown keys refused, and [`Params::validate`] checks
+//! ranges and the relations between fields, naming the field in its error.
+//!
+//! ```toml
+//! [robot]
+//! cable_length_m = 0.70
+//! [sim]
+//! damping_per_s = 0.8
+//! ```
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use crate::error::{ConfigError, check_non_negative, check_positive, check_range};
+
+/// Geometry and limits of the mobile bases, the cables and the moving platform (SPEC section 2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotParams {
+    /// Base footprint along the inertial x axis, m (bases translate only, no yaw).
+    pub base_length_m: f64,
+    /// Base footprint along the inertial y axis, m.
+    pub base_width_m: f64,
+    /// Height of the base's body box, m (SPEC section 4: 0.15).
+    pub base_height_m: f64,
+    /// Radius of the vertical bar that carries the anchor, modelled as a capsule, m.
+    pub bar_radius_m: f64,
+    /// Maximum planar speed of a base (norm), m/s.
+    pub v_max_mps: f64,
+    /// Maximum planar acceleration of a base (norm), m/s^2. Not in the paper; SPEC's first guess.
+    pub a_max_mps2: f64,
+    /// Cable length `l` = eps1, m. Fixed, inextensible, pulls only.
+    pub cable_length_m: f64,
+    /// Anchor height above the ground, eps4, m (directly above the base centre).
+    pub anchor_height_m: f64,
+    /// Collision radius of the moving platform, m (not in the paper).
+    pub mp_radius_m: f64,
+    /// Mass of the moving platform, kg (only scales the reported cable tensions).
+    pub mp_mass_kg: f64,
+}
+
+impl Default for RobotParams {
+    fn default() -> Self {
+        Self {
+            base_length_m: 0.30,
+            base_width_m: 0.20,
+            base_height_m: 0.15,
+            bar_radius_m: 0.015,
+            v_max_mps: 0.20,
+            a_max_mps2: 1.0,
+            cable_length_m: 0.70,
+            anchor_height_m: 0.90,
+            mp_radius_m: 0.05,
+            mp_mass_kg: 0.5,
+        }
+    }
+}
+
+impl RobotParams {
+    /// Height of the MP when all four anchors lie on a horizontal circle of radius `r_m`
+    /// around it and every cable is taut: `z_m = eps4 - sqrt(l^2 - r^2)` (SPEC section 2).
+    /// Returns `None` when `r_m` exceeds the cable length.
+    pub fn hanging_height_m(&self, r_m: f64) -> Option<f64> {
+        let l = self.cable_length_m;
+        (r_m.abs() <= l).then(|| self.anchor_height_m - (l * l - r_m * r_m).sqrt())
+    }
+
+    /// Checks ranges and relations; the error names the field.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{prefix}{name}");
+        check_positive(&f("base_length_m"), self.base_length_m)?;
+        check_positive(&f("base_width_m"), self.base_width_m)?;
+        check_positive(&f("base_height_m"), self.base_height_m)?;
+        check_positive(&f("bar_radius_m"), self.bar_radius_m)?;
+        check_positive(&f("v_max_mps"), self.v_max_mps)?;
+        check_positive(&f("a_max_mps2"), self.a_max_mps2)?;
+        check_positive(&f("cable_length_m"), self.cable_length_m)?;
+        check_positive(&f("anchor_height_m"), self.anchor_height_m)?;
+        check_positive(&f("mp_radius_m"), self.mp_radius_m)?;
+        check_positive(&f("mp_mass_kg"), self.mp_mass_kg)?;
+        if self.cable_length_m + self.mp_radius_m >= self.anchor_height_m {
+            return Err(ConfigError::invalid(
+                f("cable_length_m"),
+                self.cable_length_m,
+                format!(
+                    "cable_length_m + mp_radius_m must stay below anchor_height_m = {} so that the MP hangs clear of the ground",
+                    self.anchor_height_m
+                ),
+            ));
+        }
+        if self.base_height_m >= self.anchor_height_m {
+            return Err(ConfigError::invalid(
+                f("base_height_m"),
+                self.base_height_m,
+                "must be below anchor_height_m",
+            ));
+        }
+        if 2.0 * self.bar_radius_m >= self.base_width_m.min(self.base_length_m) {
+            return Err(ConfigError::invalid(
+                f("bar_radius_m"),
+                self.bar_radius_m,
+                "the bar must fit on the base",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Weights and constraints of the trajectory tracking controller (eq. 15-17, SPEC section 5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TtcParams {
+    /// w1: weight of the MP's distance to the waypoint.
+    pub w1: f64,
+    /// w2: weight of the cross-product term that moves bases along with the MP.
+    pub w2: f64,
+    /// w3: weight of the pairwise base distances (negative: spreads the bases).
+    pub w3: f64,
+    /// Kp of eq. 17, 1/s.
+    pub kp_per_s: f64,
+    /// eps2: maximum distance between any two anchors, m.
+    pub max_pair_distance_m: f64,
+    /// eps3: maximum step of an anchor per control period, m.
+    pub max_step_m: f64,
+}
+
+impl Default for TtcParams {
+    fn default() -> Self {
+        Self {
+            w1: 0.70,
+            w2: 0.30,
+            w3: -0.01,
+            kp_per_s: 4.0,
+            max_pair_distance_m: 0.60,
+            max_step_m: 0.004,
+        }
+    }
+}
+
+impl TtcParams {
+    /// Checks ranges; the error names the field.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{prefix}{name}");
+        check_positive(&f("w1"), self.w1)?;
+        check_non_negative(&f("w2"), self.w2)?;
+        check_range(&f("w3"), self.w3, -1.0, 1.0)?;
+        check_positive(&f("kp_per_s"), self.kp_per_s)?;
+        check_positive(&f("max_pair_distance_m"), self.max_pair_distance_m)?;
+        check_positive(&f("max_step_m"), self.max_step_m)
+    }
+}
+
+/// Velocity fusion of eq. 13-14.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FusionParams {
+    /// d_alpha: obstacle-surface distance at which OAC and TTC weigh equally, m.
+    pub d_alpha_m: f64,
+    /// k_alpha: width of the sigmoid's transition, m.
+    pub k_alpha_m: f64,
+}
+
+impl Default for FusionParams {
+    fn default() -> Self {
+        Self {
+            d_alpha_m: 0.80,
+            k_alpha_m: 0.15,
+        }
+    }
+}
+
+impl FusionParams {
+    /// Checks ranges; the error names the field.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        check_non_negative(&format!("{prefix}d_alpha_m"), self.d_alpha_m)?;
+        check_positive(&format!("{prefix}k_alpha_m"), self.k_alpha_m)
+    }
+}
+
+/// Reward weights and critical distances of Table I (eq. 1-12, 18, 19).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardParams {
+    /// lambda_target (eq. 2).
+    pub lambda_target: f64,
+    /// lambda_bb (eq. 3-4).
+    pub lambda_bb: f64,
+    /// d_bb: critical distance between two bases, m.
+    pub d_bb_m: f64,
+    /// lambda_bo (eq. 5-6).
+    pub lambda_bo: f64,
+    /// d_bo: critical distance from a base centre to the obstacle's surface, m (SPEC 10.4).
+    pub d_bo_m: f64,
+    /// lambda_min (eq. 7-8).
+    pub lambda_min: f64,
+    /// d_min: critical minimum horizontal base-to-MP distance, m (SPEC 10.3).
+    pub d_min_m: f64,
+    /// lambda_max (eq. 9-10).
+    pub lambda_max: f64,
+    /// d_max: critical maximum horizontal base-to-MP distance, m (SPEC 10.3).
+    pub d_max_m: f64,
+    /// lambda_po (eq. 11).
+    pub lambda_po: f64,
+    /// d_po: critical clearance of the MP above the obstacle's top, m.
+    pub d_po_m: f64,
+    /// lambda_co (eq. 12).
+    pub lambda_co: f64,
+    /// Discount factor gamma.
+    pub gamma: f64,
+}
+
+impl Default for RewardParams {
+    fn default() -> Self {
+        Self {
+            lambda_target: 10.0,
+            lambda_bb: 200.0,
+            d_bb_m: 0.38,
+            lambda_bo: 500.0,
+            d_bo_m: 0.20,
+            lambda_min: 20.0,
+            d_min_m: 0.20,
+            lambda_max: 20.0,
+            d_max_m: 0.50,
+            lambda_po: 150.0,
+            d_po_m: 0.20,
+            lambda_co: 1000.0,
+            gamma: 0.99,
+        }
+    }
+}
+
+impl RewardParams {
+    /// Checks ranges; the error names the field.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{prefix}{name}");
+        for (name, v) in [
+            ("lambda_target", self.lambda_target),
+            ("lambda_bb", self.lambda_bb),
+            ("lambda_bo", self.lambda_bo),
+            ("lambda_min", self.lambda_min),
+            ("lambda_max", self.lambda_max),
+            ("lambda_po", self.lambda_po),
+            ("lambda_co", self.lambda_co),
+            ("d_bb_m", self.d_bb_m),
+            ("d_bo_m", self.d_bo_m),
+            ("d_min_m", self.d_min_m),
+            ("d_max_m", self.d_max_m),
+            ("d_po_m", self.d_po_m),
+        ] {
+            check_non_negative(&f(name), v)?;
+        }
+        if self.d_min_m >= self.d_max_m {
+            return Err(ConfigError::invalid(
+                f("d_min_m"),
+                self.d_min_m,
+                format!("must be below d_max_m = {}", self.d_max_m),
+            ));
+        }
+        if !(self.gamma > 0.0 && self.gamma < 1.0) {
+            return Err(ConfigError::invalid(
+                f("gamma"),
+                self.gamma,
+                "must lie in (0, 1)",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Numerical settings of the simulator (SPEC section 4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimParams {
+    /// Physics sub-step, s. Must divide the control period.
+    pub physics_dt_s: f64,
+    /// Control period, s (paper: 20 ms = eps3 / v_max).
+    pub control_period_s: f64,
+    /// Gravity, m/s^2.
+    pub gravity_mps2: f64,
+    /// Linear viscous damping of the MP (air drag and cable hysteresis lumped), 1/s:
+    /// `a = g - c v`. With the 1.44 s pendulum period of a two-cable swing, 0.8 1/s halves the
+    /// swing amplitude in about 1.7 s.
+    pub damping_per_s: f64,
+    /// Gauss-Seidel passes over the four cable constraints per sub-step.
+    pub constraint_iterations: u32,
+    /// Collision pairs whose cheap lower bound on their distance exceeds this are not queried
+    /// exactly; their clearance is reported as that lower bound, m.
+    pub exact_query_within_m: f64,
+}
+
+impl Default for SimParams {
+    fn default() -> Self {
+        Self {
+            physics_dt_s: 0.001,
+            control_period_s: 0.020,
+            gravity_mps2: 9.81,
+            damping_per_s: 0.8,
+            constraint_iterations: 6,
+            exact_query_within_m: 0.25,
+        }
+    }
+}
+
+impl SimParams {
+    /// Number of physics sub-steps in one control period.
+    pub fn substeps(&self) -> u32 {
+        (self.control_period_s / self.physics_dt_s).round() as u32
+    }
+
+    /// Checks ranges and that the sub-step divides the control period.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{prefix}{name}");
+        check_range(&f("physics_dt_s"), self.physics_dt_s, 1e-5, 0.005)?;
+        check_range(&f("control_period_s"), self.control_period_s, 1e-3, 1.0)?;
+        check_non_negative(&f("gravity_mps2"), self.gravity_mps2)?;
+        check_non_negative(&f("damping_per_s"), self.damping_per_s)?;
+        check_non_negative(&f("exact_query_within_m"), self.exact_query_within_m)?;
+        let ratio = self.control_period_s / self.physics_dt_s;
+        if (ratio - ratio.round()).abs() > 1e-6 || ratio.round() < 1.0 {
+            return Err(ConfigError::invalid(
+                f("physics_dt_s"),
+                self.physics_dt_s,
+                format!(
+                    "must divide control_period_s = {} into a whole number of sub-steps",
+                    self.control_period_s
+                ),
+            ));
+        }
+        if self.constraint_iterations == 0 || self.constraint_iterations > 100 {
+            return Err(ConfigError::invalid(
+                f("constraint_iterations"),
+                self.constraint_iterations,
+                "must lie in [1, 100]",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// All parameters of one CDPR, grouped as in the paper.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Params {
+    /// Robot geometry and limits.
+    pub robot: RobotParams,
+    /// Trajectory tracking controller.
+    pub ttc: TtcParams,
+    /// Velocity fusion.
+    pub fusion: FusionParams,
+    /// Reward weights (Table I).
+    pub reward: RewardParams,
+    /// Simulator numerics.
+    pub sim: SimParams,
+}
+
+impl Params {
+    /// Checks every group; the error names the field as `group.field`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.robot.validate("robot.")?;
+        self.ttc.validate("ttc.")?;
+        self.fusion.validate("fusion.")?;
+        self.reward.validate("reward.")?;
+        self.sim.validate("sim.")?;
+        if self.ttc.max_pair_distance_m >= 2.0 * self.robot.cable_length_m {
+            return Err(ConfigError::invalid(
+                "ttc.max_pair_distance_m",
+                self.ttc.max_pair_distance_m,
+                "must be below twice robot.cable_length_m, or the cables cannot all be taut",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Parses and validates TOML text; missing keys take the paper's values.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        crate::error::parse_toml(text, origin, Self::validate)
+    }
+
+    /// Reads, parses and validates a TOML file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        crate::error::read_toml(path, Self::validate)
+    }
+}
