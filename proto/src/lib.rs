@@ -7,13 +7,14 @@
 //! - [`frames`]: `F_I` <-> `F_M` (SPEC section 3), base numbering, nominal layouts.
 //! - [`msg`]: messages that cross the network (state snapshot, base command, base status), with a
 //!   schema version.
-//! - [`scenario`]: the scenario file format (SPEC section 9).
+//! - [`scenario`]: the scenario file format (SPEC section 9); [`path`]: the target polyline.
 #![warn(missing_docs)]
 
 pub mod error;
 pub mod frames;
 pub mod msg;
 pub mod params;
+pub mod path;
 pub mod scenario;
 
 pub use error::ConfigError;

@@ -36,9 +36,12 @@ pub struct RobotParams {
     pub cable_length_m: f64,
     /// Anchor height above the ground, eps4, m (directly above the base centre).
     pub anchor_height_m: f64,
+    /// Axial stiffness of one cable, N/m. The paper's cables are inextensible; a very stiff
+    /// spring that only pulls stands for that (a 0.5 kg MP stretches it about 12 um at rest).
+    pub cable_stiffness_npm: f64,
     /// Collision radius of the moving platform, m (not in the paper).
     pub mp_radius_m: f64,
-    /// Mass of the moving platform, kg (only scales the reported cable tensions).
+    /// Mass of the moving platform, kg (with the cable stiffness, sets how much cables stretch).
     pub mp_mass_kg: f64,
 }
 
@@ -53,6 +56,7 @@ impl Default for RobotParams {
             a_max_mps2: 1.0,
             cable_length_m: 0.70,
             anchor_height_m: 0.90,
+            cable_stiffness_npm: 1.0e5,
             mp_radius_m: 0.05,
             mp_mass_kg: 0.5,
         }
@@ -79,6 +83,7 @@ impl RobotParams {
         check_positive(&f("a_max_mps2"), self.a_max_mps2)?;
         check_positive(&f("cable_length_m"), self.cable_length_m)?;
         check_positive(&f("anchor_height_m"), self.anchor_height_m)?;
+        check_positive(&f("cable_stiffness_npm"), self.cable_stiffness_npm)?;
         check_positive(&f("mp_radius_m"), self.mp_radius_m)?;
         check_positive(&f("mp_mass_kg"), self.mp_mass_kg)?;
         if self.cable_length_m + self.mp_radius_m >= self.anchor_height_m {
@@ -298,7 +303,7 @@ impl Default for SimParams {
             control_period_s: 0.020,
             gravity_mps2: 9.81,
             damping_per_s: 0.8,
-            constraint_iterations: 6,
+            constraint_iterations: 2,
             exact_query_within_m: 0.25,
         }
     }
@@ -382,5 +387,84 @@ impl Params {
     /// Reads, parses and validates a TOML file.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
         crate::error::read_toml(path, Self::validate)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_papers_values_and_valid() {
+        let p = Params::default();
+        p.validate().unwrap();
+        assert_eq!(
+            (p.robot.cable_length_m, p.robot.anchor_height_m),
+            (0.70, 0.90)
+        );
+        assert_eq!(
+            (p.ttc.w1, p.ttc.w2, p.ttc.w3, p.ttc.kp_per_s),
+            (0.70, 0.30, -0.01, 4.0)
+        );
+        assert_eq!((p.ttc.max_pair_distance_m, p.ttc.max_step_m), (0.60, 0.004));
+        assert_eq!((p.fusion.d_alpha_m, p.fusion.k_alpha_m), (0.80, 0.15));
+        assert_eq!(
+            (p.reward.lambda_co, p.reward.d_bb_m, p.reward.gamma),
+            (1000.0, 0.38, 0.99)
+        );
+        // eps3 / v_max = 0.004 / 0.2 = 20 ms, the control period.
+        assert!((p.ttc.max_step_m / p.robot.v_max_mps - p.sim.control_period_s).abs() < 1e-12);
+        assert_eq!(p.sim.substeps(), 20);
+    }
+
+    #[test]
+    fn partial_file_keeps_defaults_for_the_rest() {
+        let p = Params::from_toml_str("[robot]\nv_max_mps = 0.15\n", "p.toml").unwrap();
+        assert_eq!(p.robot.v_max_mps, 0.15);
+        assert_eq!(p.robot.cable_length_m, 0.70);
+    }
+
+    #[test]
+    fn bad_values_name_the_field_and_line() {
+        let e = Params::from_toml_str("[robot]\ncable_length_m = -0.7\n", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "p.toml:2: robot.cable_length_m = -0.7: must be a finite number > 0"
+        );
+        let e = Params::from_toml_str("[sim]\n\ndamping_per_s = nan\n", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "p.toml:3: sim.damping_per_s = NaN: must be a finite number >= 0"
+        );
+        let e = Params::from_toml_str("[sim]\nphysics_dt_s = 0.003\n", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("sim.physics_dt_s") && e.contains("whole number"),
+            "{e}"
+        );
+        let e = Params::from_toml_str("[robot]\ncable_length_m = 0.95\n", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("hangs clear of the ground"), "{e}");
+    }
+
+    #[test]
+    fn unknown_keys_and_wrong_types_are_refused() {
+        let e = Params::from_toml_str("[robot]\ncable_lenght_m = 0.7\n", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("p.toml") && e.contains("line 2") && e.contains("cable_lenght_m"),
+            "{e}"
+        );
+        let e = Params::from_toml_str("[ttc]\nw1 = \"big\"\n", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 2") && e.contains("w1"), "{e}");
     }
 }

@@ -278,6 +278,11 @@ impl Scenario {
         nominal_target_z(&self.params.robot, self.initial.radius_m)
     }
 
+    /// The target trajectory as a polyline.
+    pub fn path(&self) -> crate::path::Polyline {
+        crate::path::Polyline::new(self.waypoints())
+    }
+
     /// The waypoints as 3-D points, m, F_I.
     pub fn waypoints(&self) -> Vec<DVec3> {
         let z = self.default_target_z_m();

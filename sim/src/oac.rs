@@ -1,0 +1,445 @@
+//! The obstacle-avoidance controller's state (Section III-A) and its costs and rewards
+//! (eq. 1-12, 18, 19), as pure functions. The coordinator, training and evaluation all use these.
+//!
+//! State, in the moving-platform frame `F_M` (SPEC section 6), 28 numbers:
+//!
+//! | index | content |
+//! | --- | --- |
+//! | 0..3 | `p*_m`, target position of the MP |
+//! | 3..15 | `p_1 .. p_4`, base positions (bottom centres) |
+//! | 15..18 | `p_o`, centre of the obstacle's bottom face |
+//! | 18, 19 | `d_o`, `h_o` |
+//! | 20..28 | previous OAC output, planar velocities of bases 1..4, m/s (not in F_M: velocities are frame-free under a translation) |
+//!
+//! Costs, with SPEC section 10's readings:
+//! - eq. 2: `f_target = ||p*_m||`.
+//! - eq. 3-4: `f_bb = sum_i sum_{j != i} max(0, d_bb - ||p_i - p_j||)`; the double sum counts each
+//!   unordered pair twice, as printed.
+//! - eq. 5-6: `f_bo = sum_i max(0, d_bo - s_i)`, `s_i` the horizontal distance from the base
+//!   centre to the cylinder's surface (SPEC 10.4; negative inside).
+//! - eq. 7-8, 9-10: `f_min`, `f_max` on the horizontal base-to-MP distance (SPEC 10.3).
+//! - eq. 11: `f_po = p_oz + h_o + d_po` if that is positive and the MP is over the footprint,
+//!   `||[p_ox, p_oy]|| < d_o / 2`; else 0.
+//! - eq. 12: `f_co = 1` if any cable (MP to anchor `p_i + [0, 0, eps4]`) touches the cylinder.
+//! - eq. 18: `r1 = -(l_target f_target + l_bb f_bb + l_min f_min + l_co f_co)`.
+//! - eq. 19: `r2 = -(all seven)`.
+
+use cdpr_proto::frames::to_mp_frame;
+use cdpr_proto::msg::{ObstacleState, StateSnapshot};
+use cdpr_proto::params::{RewardParams, RobotParams};
+use glam::{DVec2, DVec3};
+use serde::{Deserialize, Serialize};
+
+use crate::NUM_BASES;
+use crate::geometry::segment_hits_vertical_cylinder;
+
+/// Length of the OAC state.
+pub const STATE_DIM: usize = 28;
+/// Length of the OAC action: planar velocities of four bases.
+pub const ACTION_DIM: usize = 8;
+/// Version of the state layout above. The ONNX contract names it; bump it on any change.
+pub const STATE_LAYOUT_VERSION: u32 = 1;
+
+/// Index of `p*_m` in the state.
+pub const IDX_TARGET: usize = 0;
+/// Index of `p_1` in the state (base `i` at `IDX_BASES + 3 i`).
+pub const IDX_BASES: usize = 3;
+/// Index of `p_o` in the state.
+pub const IDX_OBSTACLE: usize = 15;
+/// Index of `d_o`.
+pub const IDX_DIAMETER: usize = 18;
+/// Index of `h_o`.
+pub const IDX_HEIGHT: usize = 19;
+/// Index of the previous action.
+pub const IDX_PREV_ACTION: usize = 20;
+
+/// Horizontal distance of the stand-in obstacle used when none is in view, m. Far beyond
+/// `d_alpha`, so the fusion gives the TTC full authority and no cost fires.
+pub const ABSENT_OBSTACLE_DISTANCE_M: f64 = 10.0;
+
+/// The 28-number OAC state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OacState(#[serde(with = "serde_big_array")] pub [f64; STATE_DIM]);
+
+mod serde_big_array {
+    use super::STATE_DIM;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(a: &[f64; STATE_DIM], s: S) -> Result<S::Ok, S::Error> {
+        a.as_slice().serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; STATE_DIM], D::Error> {
+        let v = Vec::<f64>::deserialize(d)?;
+        v.try_into()
+            .map_err(|v: Vec<f64>| serde::de::Error::invalid_length(v.len(), &"28 numbers"))
+    }
+}
+
+impl OacState {
+    fn vec3(&self, i: usize) -> DVec3 {
+        DVec3::new(self.0[i], self.0[i + 1], self.0[i + 2])
+    }
+
+    /// `p*_m`, F_M.
+    pub fn target(&self) -> DVec3 {
+        self.vec3(IDX_TARGET)
+    }
+
+    /// `p_i` (0-based `i`), F_M.
+    pub fn base(&self, i: usize) -> DVec3 {
+        self.vec3(IDX_BASES + 3 * i)
+    }
+
+    /// `p_o`, F_M.
+    pub fn obstacle(&self) -> DVec3 {
+        self.vec3(IDX_OBSTACLE)
+    }
+
+    /// `d_o`, m.
+    pub fn diameter_m(&self) -> f64 {
+        self.0[IDX_DIAMETER]
+    }
+
+    /// `h_o`, m.
+    pub fn height_m(&self) -> f64 {
+        self.0[IDX_HEIGHT]
+    }
+
+    /// Previous OAC action of base `i` (0-based), m/s.
+    pub fn prev_action(&self, i: usize) -> DVec2 {
+        DVec2::new(
+            self.0[IDX_PREV_ACTION + 2 * i],
+            self.0[IDX_PREV_ACTION + 2 * i + 1],
+        )
+    }
+
+    /// As `f32`, for the policy network.
+    pub fn to_f32(&self) -> [f32; STATE_DIM] {
+        self.0.map(|x| x as f32)
+    }
+}
+
+/// Horizontal distance from the MP to the obstacle's surface, m (negative inside).
+pub fn surface_distance_m(mp: DVec3, o: &ObstacleState) -> f64 {
+    (o.p.truncate() - mp.truncate()).length() - o.radius_m()
+}
+
+/// The obstacle the OAC attends to: the one whose surface is nearest to the MP horizontally.
+/// The state has room for one (the paper's); with several, the nearest is the one that matters
+/// for the next few periods.
+pub fn nearest_obstacle(snapshot: &StateSnapshot) -> Option<&ObstacleState> {
+    snapshot.obstacles.iter().min_by(|a, b| {
+        surface_distance_m(snapshot.mp, a).total_cmp(&surface_distance_m(snapshot.mp, b))
+    })
+}
+
+/// Builds the OAC state (Section III-A) from a snapshot, the target `p*_m` in F_I, the previous
+/// OAC output and the obstacle to attend to (usually [`nearest_obstacle`]). Without an obstacle,
+/// a small stand-in is placed [`ABSENT_OBSTACLE_DISTANCE_M`] away along +x, on the ground.
+pub fn build_state(
+    snapshot: &StateSnapshot,
+    target: DVec3,
+    prev_action: &[f64; ACTION_DIM],
+    obstacle: Option<&ObstacleState>,
+) -> OacState {
+    let mp = snapshot.mp;
+    let mut s = [0.0; STATE_DIM];
+    let mut put = |i: usize, v: DVec3| s[i..i + 3].copy_from_slice(&v.to_array());
+    put(IDX_TARGET, to_mp_frame(target, mp));
+    for (i, p) in snapshot.bases.iter().enumerate() {
+        put(IDX_BASES + 3 * i, to_mp_frame(*p, mp));
+    }
+    let (p_o, d_o, h_o) = match obstacle {
+        Some(o) => (o.p, o.diameter_m, o.height_m),
+        None => (
+            DVec3::new(mp.x + ABSENT_OBSTACLE_DISTANCE_M, mp.y, 0.0),
+            0.25,
+            0.2,
+        ),
+    };
+    put(IDX_OBSTACLE, to_mp_frame(p_o, mp));
+    s[IDX_DIAMETER] = d_o;
+    s[IDX_HEIGHT] = h_o;
+    s[IDX_PREV_ACTION..].copy_from_slice(prev_action);
+    OacState(s)
+}
+
+/// The seven costs of eq. 2-12 at one state.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Costs {
+    /// eq. 2, m.
+    pub target: f64,
+    /// eq. 3-4, m.
+    pub bb: f64,
+    /// eq. 5-6, m.
+    pub bo: f64,
+    /// eq. 7-8, m.
+    pub min: f64,
+    /// eq. 9-10, m.
+    pub max: f64,
+    /// eq. 11, m.
+    pub po: f64,
+    /// eq. 12, 0 or 1.
+    pub co: f64,
+}
+
+/// The reward of each training stage (Section IV-C).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardStage {
+    /// eq. 18: target, base-to-base, minimum distance, cable-obstacle.
+    One,
+    /// eq. 19: all seven costs.
+    Two,
+}
+
+impl Costs {
+    /// Evaluates eq. 2-12 at `s`.
+    pub fn of(s: &OacState, reward: &RewardParams, robot: &RobotParams) -> Self {
+        let bases: [DVec3; NUM_BASES] = std::array::from_fn(|i| s.base(i));
+        let p_o = s.obstacle();
+        let (d_o, h_o) = (s.diameter_m(), s.height_m());
+        let r_o = 0.5 * d_o;
+
+        // eq. 3-4: ordered pairs, as printed.
+        let mut bb = 0.0;
+        for i in 0..NUM_BASES {
+            for j in 0..NUM_BASES {
+                if i != j {
+                    bb += (reward.d_bb_m - (bases[i] - bases[j]).length()).max(0.0);
+                }
+            }
+        }
+        let mut bo = 0.0;
+        let mut min = 0.0;
+        let mut max = 0.0;
+        let mut co = 0.0;
+        for b in &bases {
+            // eq. 5-6 with SPEC 10.4: distance from the base centre to the cylinder's surface.
+            let surface = (p_o.truncate() - b.truncate()).length() - r_o;
+            bo += (reward.d_bo_m - surface).max(0.0);
+            // eq. 7-10 with SPEC 10.3: horizontal distance to the MP (the origin of F_M).
+            let horizontal = b.truncate().length();
+            min += (reward.d_min_m - horizontal).max(0.0);
+            max += (horizontal - reward.d_max_m).max(0.0);
+            // eq. 12: the cable runs from the MP (origin) to the anchor above the base.
+            let anchor = *b + DVec3::Z * robot.anchor_height_m;
+            if segment_hits_vertical_cylinder(DVec3::ZERO, anchor, p_o, r_o, h_o) {
+                co = 1.0;
+            }
+        }
+        // eq. 11.
+        let clear = p_o.z + h_o + reward.d_po_m;
+        let po = if clear > 0.0 && p_o.truncate().length() < r_o {
+            clear
+        } else {
+            0.0
+        };
+        Self {
+            target: s.target().length(),
+            bb,
+            bo,
+            min,
+            max,
+            po,
+            co,
+        }
+    }
+
+    /// The weighted sum `-sum lambda_k f_k` of the stage's costs (eq. 18 or 19).
+    pub fn reward(&self, stage: RewardStage, w: &RewardParams) -> f64 {
+        let shaped = w.lambda_target * self.target
+            + w.lambda_bb * self.bb
+            + w.lambda_min * self.min
+            + w.lambda_co * self.co;
+        match stage {
+            RewardStage::One => -shaped,
+            RewardStage::Two => {
+                -(shaped + w.lambda_bo * self.bo + w.lambda_max * self.max + w.lambda_po * self.po)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cdpr_proto::frames::nominal_bases;
+    use cdpr_proto::msg::SCHEMA_VERSION;
+
+    const Z_M: f64 = 0.262_897;
+
+    fn snapshot(bases: [DVec3; 4], obstacles: Vec<ObstacleState>) -> StateSnapshot {
+        StateSnapshot {
+            schema: SCHEMA_VERSION,
+            seq: 0,
+            t_s: 0.0,
+            mp: DVec3::new(1.0, 2.0, Z_M),
+            bases,
+            obstacles,
+        }
+    }
+
+    fn obstacle(x: f64, y: f64, d: f64, h: f64) -> ObstacleState {
+        ObstacleState {
+            id: 0,
+            p: DVec3::new(x, y, 0.0),
+            diameter_m: d,
+            height_m: h,
+        }
+    }
+
+    fn costs(s: &OacState) -> Costs {
+        Costs::of(s, &RewardParams::default(), &RobotParams::default())
+    }
+
+    #[test]
+    fn state_layout_is_in_the_mp_frame() {
+        let bases = nominal_bases(DVec2::new(1.0, 2.0), 0.29);
+        let o = obstacle(2.0, 2.5, 0.32, 0.33);
+        let prev = [0.1, 0.0, 0.0, 0.1, -0.1, 0.0, 0.0, -0.1];
+        let s = build_state(
+            &snapshot(bases, vec![o]),
+            DVec3::new(1.5, 2.0, Z_M),
+            &prev,
+            Some(&o),
+        );
+        assert!((s.target() - DVec3::new(0.5, 0.0, 0.0)).length() < 1e-12);
+        assert!((s.base(0) - DVec3::new(0.205_061, 0.205_061, -Z_M)).length() < 1e-6);
+        assert!((s.obstacle() - DVec3::new(1.0, 0.5, -Z_M)).length() < 1e-12);
+        assert_eq!((s.diameter_m(), s.height_m()), (0.32, 0.33));
+        assert_eq!(s.prev_action(2), DVec2::new(-0.1, 0.0));
+        let json = serde_json::to_string(&s).unwrap();
+        let back: OacState = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.0.map(f64::to_bits), s.0.map(f64::to_bits));
+    }
+
+    #[test]
+    fn nominal_square_far_from_the_obstacle_costs_only_the_target() {
+        let bases = nominal_bases(DVec2::new(1.0, 2.0), 0.29);
+        let s = build_state(
+            &snapshot(bases, vec![]),
+            DVec3::new(1.3, 2.4, Z_M),
+            &[0.0; 8],
+            None,
+        );
+        let c = costs(&s);
+        // ||(0.3, 0.4, 0)|| = 0.5; sides 0.41 > d_bb = 0.38; 0.29 in [0.2, 0.5]; no obstacle.
+        assert!((c.target - 0.5).abs() < 1e-12);
+        assert_eq!(
+            Costs { target: 0.0, ..c },
+            Costs::default(),
+            "only the target costs"
+        );
+        let w = RewardParams::default();
+        assert!((c.reward(RewardStage::One, &w) + 5.0).abs() < 1e-12);
+        assert!((c.reward(RewardStage::Two, &w) + 5.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn base_to_base_counts_ordered_pairs() {
+        // Bases 1 and 2 0.30 m apart, the others far: 2 * (0.38 - 0.30) = 0.16.
+        let mut bases = nominal_bases(DVec2::new(1.0, 2.0), 0.29);
+        bases[0] = DVec3::new(1.15, 2.2, 0.0);
+        bases[1] = DVec3::new(0.85, 2.2, 0.0);
+        let s = build_state(
+            &snapshot(bases, vec![]),
+            DVec3::new(1.0, 2.0, Z_M),
+            &[0.0; 8],
+            None,
+        );
+        let c = costs(&s);
+        assert!((c.bb - 0.16).abs() < 1e-12, "{c:?}");
+        // Both are 0.2512 m from the MP horizontally: no f_min.
+        assert_eq!(c.min, 0.0);
+    }
+
+    #[test]
+    fn min_and_max_use_horizontal_distance() {
+        let mut bases = nominal_bases(DVec2::new(1.0, 2.0), 0.29);
+        bases[0] = DVec3::new(1.05, 2.0, 0.0); // 0.05 from the MP: f_min = 0.15
+        bases[2] = DVec3::new(1.0, 1.4, 0.0); // 0.60 from the MP: f_max = 0.10
+        let s = build_state(
+            &snapshot(bases, vec![]),
+            DVec3::new(1.0, 2.0, Z_M),
+            &[0.0; 8],
+            None,
+        );
+        let c = costs(&s);
+        assert!(
+            (c.min - 0.15).abs() < 1e-12 && (c.max - 0.10).abs() < 1e-12,
+            "{c:?}"
+        );
+        // r1 = -(20 * 0.15 + bb) ; bb from base 1 (at 0.05 m) to bases 2 and 4 (0.2998 and
+        // 0.2998 m... computed below) is positive too.
+        assert!(c.bb > 0.0);
+        let w = RewardParams::default();
+        let r1 = c.reward(RewardStage::One, &w);
+        assert!((r1 + 20.0 * 0.15 + 200.0 * c.bb).abs() < 1e-9);
+        let r2 = c.reward(RewardStage::Two, &w);
+        assert!((r2 - r1 + 20.0 * 0.10).abs() < 1e-9);
+    }
+
+    #[test]
+    fn base_to_obstacle_uses_the_surface_distance() {
+        let bases = nominal_bases(DVec2::new(1.0, 2.0), 0.29);
+        // Obstacle of radius 0.16 whose surface is 0.05 m from base 1's centre, along +x.
+        let b1 = bases[0];
+        let o = obstacle(b1.x + 0.21, b1.y, 0.32, 0.2);
+        let s = build_state(
+            &snapshot(bases, vec![o]),
+            DVec3::new(1.0, 2.0, Z_M),
+            &[0.0; 8],
+            Some(&o),
+        );
+        let c = costs(&s);
+        // f_bo = 0.20 - 0.05 = 0.15 from base 1; base 4 is 0.21^2 + 0.41^2 -> 0.4607 - 0.16 = 0.30 away.
+        assert!((c.bo - 0.15).abs() < 1e-9, "{c:?}");
+        assert_eq!(c.po, 0.0);
+    }
+
+    #[test]
+    fn platform_over_the_obstacle_and_cable_contact() {
+        let bases = nominal_bases(DVec2::new(1.0, 2.0), 0.29);
+        // Low obstacle (0.15 m) right under the MP at 0.2629: p_oz + h + d_po = -0.2629 + 0.15
+        // + 0.2 = 0.0871 > 0 and the MP is over the footprint.
+        let o = obstacle(1.0, 2.0, 0.32, 0.15);
+        let s = build_state(
+            &snapshot(bases, vec![o]),
+            DVec3::new(1.0, 2.0, Z_M),
+            &[0.0; 8],
+            Some(&o),
+        );
+        let c = costs(&s);
+        assert!((c.po - 0.087_103).abs() < 1e-6, "{c:?}");
+        // Cables start at the MP, above the top: no contact.
+        assert_eq!(c.co, 0.0);
+        // A tall one (1.0 m) there swallows the MP and the cables.
+        let o = obstacle(1.0, 2.0, 0.32, 1.0);
+        let s = build_state(
+            &snapshot(bases, vec![o]),
+            DVec3::new(1.0, 2.0, Z_M),
+            &[0.0; 8],
+            Some(&o),
+        );
+        let c = costs(&s);
+        assert_eq!(c.co, 1.0);
+        assert!((c.po - (1.0 + 0.2 - Z_M)).abs() < 1e-6);
+        let w = RewardParams::default();
+        // r1 has the 1000 of f_co but not f_po nor f_bo.
+        let r1 = c.reward(RewardStage::One, &w);
+        assert!((r1 + 1000.0 + 10.0 * c.target + 200.0 * c.bb + 20.0 * c.min).abs() < 1e-9);
+    }
+
+    #[test]
+    fn nearest_obstacle_is_by_surface() {
+        let bases = nominal_bases(DVec2::new(1.0, 2.0), 0.29);
+        // Centre 0.9 m away but radius 0.4 (surface 0.5) beats centre 0.6 m, radius 0.05 (0.55).
+        let a = obstacle(1.9, 2.0, 0.8, 0.3);
+        let mut b = obstacle(1.0, 2.6, 0.1, 0.3);
+        b.id = 1;
+        let snap = snapshot(bases, vec![b, a]);
+        assert_eq!(nearest_obstacle(&snap).unwrap().id, 0);
+    }
+}
