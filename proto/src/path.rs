@@ -80,14 +80,8 @@ impl Polyline {
         let mut best = (f64::INFINITY, 0.0);
         for (k, w) in self.points.windows(2).enumerate() {
             let (a, b) = (w[0].truncate(), w[1].truncate());
-            let ab = b - a;
-            let l2 = ab.length_squared();
-            let t = if l2 > 0.0 {
-                ((p - a).dot(ab) / l2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let d = (a + t * ab - p).length();
+            let t = closest_on_segment_2d(p, a, b);
+            let d = (a.lerp(b, t) - p).length();
             if d < best.0 {
                 best = (
                     d,
@@ -96,6 +90,17 @@ impl Polyline {
             }
         }
         best
+    }
+}
+
+/// Parameter `t` in [0, 1] of the point of segment `a`-`b` nearest to `p`, in the plane.
+pub fn closest_on_segment_2d(p: DVec2, a: DVec2, b: DVec2) -> f64 {
+    let ab = b - a;
+    let l2 = ab.length_squared();
+    if l2 > 0.0 {
+        ((p - a).dot(ab) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
     }
 }
 

@@ -281,20 +281,12 @@ impl<S: Shape> AsBody for Body<S> {
 mod tests {
     use super::*;
     use crate::geometry::segment_hits_vertical_cylinder;
+    use crate::tests_support::obstacle;
     use cdpr_proto::frames::nominal_bases;
     use glam::DVec2;
 
     fn checker(exact_within: f64) -> CollisionChecker {
         CollisionChecker::new(&RobotParams::default(), exact_within)
-    }
-
-    fn obstacle(x: f64, y: f64, d: f64, h: f64) -> ObstacleState {
-        ObstacleState {
-            id: 0,
-            p: DVec3::new(x, y, 0.0),
-            diameter_m: d,
-            height_m: h,
-        }
     }
 
     const MP: DVec3 = DVec3::new(0.0, 0.0, 0.262_897);

@@ -120,14 +120,7 @@ pub fn segment_hits_vertical_cylinder(
 
 /// Distance from point `p` to segment `a`-`b` in the plane.
 pub fn point_segment_distance_2d(p: DVec2, a: DVec2, b: DVec2) -> f64 {
-    let ab = b - a;
-    let l2 = ab.length_squared();
-    let t = if l2 > 0.0 {
-        ((p - a).dot(ab) / l2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (a + t * ab - p).length()
+    (a.lerp(b, cdpr_proto::path::closest_on_segment_2d(p, a, b)) - p).length()
 }
 
 #[cfg(test)]

@@ -265,6 +265,7 @@ impl Costs {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tests_support::obstacle;
     use cdpr_proto::frames::nominal_bases;
     use cdpr_proto::msg::SCHEMA_VERSION;
 
@@ -278,15 +279,6 @@ mod tests {
             mp: DVec3::new(1.0, 2.0, Z_M),
             bases,
             obstacles,
-        }
-    }
-
-    fn obstacle(x: f64, y: f64, d: f64, h: f64) -> ObstacleState {
-        ObstacleState {
-            id: 0,
-            p: DVec3::new(x, y, 0.0),
-            diameter_m: d,
-            height_m: h,
         }
     }
 
