@@ -74,19 +74,28 @@ impl Polyline {
 
     /// Horizontal distance from `p` to the polyline, and the arc length of the nearest point.
     pub fn project_xy(&self, p: DVec2) -> (f64, f64) {
+        self.project_xy_within(p, f64::NEG_INFINITY, f64::INFINITY)
+    }
+
+    /// Like [`Polyline::project_xy`], searching only the arc lengths in `[s_lo, s_hi]`.
+    pub fn project_xy_within(&self, p: DVec2, s_lo: f64, s_hi: f64) -> (f64, f64) {
+        let (lo, hi) = (s_lo.max(0.0), s_hi.min(self.length_m()).max(s_lo.max(0.0)));
         if self.points.len() == 1 {
             return ((self.points[0].truncate() - p).length(), 0.0);
         }
-        let mut best = (f64::INFINITY, 0.0);
+        let mut best = (f64::INFINITY, lo);
         for (k, w) in self.points.windows(2).enumerate() {
+            let (c0, c1) = (self.cumulative_m[k], self.cumulative_m[k + 1]);
+            if c1 < lo || c0 > hi || c1 <= c0 {
+                continue;
+            }
             let (a, b) = (w[0].truncate(), w[1].truncate());
             let t = closest_on_segment_2d(p, a, b);
-            let d = (a.lerp(b, t) - p).length();
+            let s = (c0 + t * (c1 - c0)).clamp(lo.max(c0), hi.min(c1));
+            let q = a.lerp(b, (s - c0) / (c1 - c0));
+            let d = (q - p).length();
             if d < best.0 {
-                best = (
-                    d,
-                    self.cumulative_m[k] + t * (self.cumulative_m[k + 1] - self.cumulative_m[k]),
-                );
+                best = (d, s);
             }
         }
         best

@@ -222,6 +222,15 @@ impl FormationFollower {
         self.path.point_at(self.speed_mps * t_s)
     }
 
+    /// This period's control: one command for all four bases.
+    pub fn control(&self, measured: &StateSnapshot, t_s: f64) -> Control {
+        Control {
+            commands: self.command(measured, t_s),
+            target: self.target(t_s),
+            ttc_infeasible: false,
+        }
+    }
+
     /// One command for all four bases.
     pub fn command(&self, measured: &StateSnapshot, t_s: f64) -> [DVec2; NUM_BASES] {
         let s = self.speed_mps * t_s;
@@ -249,8 +258,19 @@ pub struct Progress {
     pub collisions: u64,
 }
 
+/// What a controller decided in one period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Control {
+    /// Velocity command per base, m/s.
+    pub commands: [DVec2; NUM_BASES],
+    /// The target `p*_m` it tracked, m.
+    pub target: DVec3,
+    /// Whether its tracking controller found no feasible step.
+    pub ttc_infeasible: bool,
+}
+
 /// Runs a scenario in process: each period the controller sees the motion-capture snapshot and
-/// returns the four base commands and the target it tracked.
+/// the simulated time, and decides the four base commands.
 pub fn run_scenario<C>(
     scenario: &Scenario,
     mut controller: C,
@@ -258,7 +278,7 @@ pub fn run_scenario<C>(
     mut progress: impl FnMut(&Progress),
 ) -> Result<(World, Recorder), SimError>
 where
-    C: FnMut(&StateSnapshot, f64) -> ([DVec2; NUM_BASES], DVec3),
+    C: FnMut(&StateSnapshot, f64) -> Control,
 {
     let mut world = World::from_scenario(scenario)?;
     let period = scenario.params.sim.control_period_s;
@@ -269,9 +289,11 @@ where
     let mut collisions = 0;
     for k in 0..periods {
         let measured = mocap.observe(&world.snapshot());
-        let (cmds, target) = controller(&measured, world.time_s());
-        let rep = world.step(&cmds)?;
+        let control = controller(&measured, world.time_s());
+        let target = control.target;
+        let rep = world.step(&control.commands)?;
         collisions += rep.collisions.is_some_and(|c| c.any_contact()) as u64;
+        rec.ttc_infeasible_periods += control.ttc_infeasible as u64;
         rec.record(&world, &rep, target);
         if (k + 1) % per_second == 0 || k + 1 == periods {
             progress(&Progress {

@@ -16,8 +16,7 @@ fn load(name: &str) -> Scenario {
 
 fn run(s: &Scenario) -> Summary {
     let f = FormationFollower::new(s);
-    let (world, rec) =
-        run_scenario(s, |m, t| (f.command(m, t), f.target(t)), false, |_| {}).unwrap();
+    let (world, rec) = run_scenario(s, |m, t| f.control(m, t), false, |_| {}).unwrap();
     rec.summary(&world, &s.name, "in-process", "formation")
 }
 

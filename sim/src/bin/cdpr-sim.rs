@@ -86,7 +86,7 @@ fn run(path: &std::path::Path, summary_path: Option<&std::path::Path>, quiet: bo
     let follower = FormationFollower::new(&scenario);
     let (world, rec) = run_scenario(
         &scenario,
-        |measured, t| (follower.command(measured, t), follower.target(t)),
+        |measured, t| follower.control(measured, t),
         false,
         |p| {
             if !quiet {

@@ -1,0 +1,268 @@
+//! `cdpr`: the project's command line.
+//!
+//! - `cdpr run SCENARIO.toml --in-process [--controller ttc|apf] [--summary OUT.json]
+//!   [--plot OUT.svg]`: the closed loop sim + coordinator in one process.
+//! - `cdpr bench`: speed figures as one JSON object.
+
+mod plot;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use cdpr_coordinator::avoidance::{Apf, ApfConfig, AvoidanceController};
+use cdpr_coordinator::target::{TargetConfig, TargetTracker};
+use cdpr_coordinator::ttc::{Ttc, TtcConfig, TtcStatus};
+use cdpr_coordinator::{Coordinator, CycleOutput};
+use cdpr_proto::scenario::Scenario;
+use cdpr_sim::run::{Control, Progress, Recorder, Summary, run_scenario};
+use clap::{Parser, Subcommand, ValueEnum};
+use serde::Serialize;
+
+#[derive(Parser)]
+#[command(
+    name = "cdpr",
+    version,
+    about = "CDPR with four mobile bases: run, plot, benchmark"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ControllerKind {
+    /// The tracking controller alone (no obstacle avoidance).
+    Ttc,
+    /// TTC fused with the artificial-potential-field avoidance baseline.
+    Apf,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario: sim and coordinator in one process, as fast as the machine allows.
+    Run {
+        /// Scenario file (TOML, see docs/SCENARIOS.md).
+        scenario: PathBuf,
+        /// Run sim and coordinator in this process (the only mode so far).
+        #[arg(long, required = true)]
+        in_process: bool,
+        /// Which controller moves the bases.
+        #[arg(long, value_enum, default_value = "apf")]
+        controller: ControllerKind,
+        /// Write the summary JSON here (it is printed on stdout too).
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Write the trajectory plot (top and side views, like the paper's Fig. 8) here (SVG).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Write one JSON line per control period here: time, target, alpha, TTC and avoidance
+        /// velocities, TTC status, timings.
+        #[arg(long)]
+        telemetry: Option<PathBuf>,
+        /// Write the true state of every control period here (JSON array: t_s, mp, bases,
+        /// target).
+        #[arg(long)]
+        trace: Option<PathBuf>,
+        /// No progress line.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Speed figures as one JSON object.
+    Bench {
+        /// Scenario whose control periods are timed.
+        #[arg(long, default_value = "scenarios/curve.toml")]
+        scenario: PathBuf,
+    },
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::Run {
+            scenario,
+            in_process: _,
+            controller,
+            summary,
+            plot,
+            telemetry,
+            trace,
+            quiet,
+        } => {
+            let scenario = Scenario::from_file(&scenario)?;
+            let keep_trace = plot.is_some() || trace.is_some();
+            let out = run_in_process(&scenario, controller, keep_trace, !quiet)?;
+            if let Some(p) = &trace {
+                write(
+                    p,
+                    &serde_json::to_string(out.recorder.trace().unwrap_or(&[]))?,
+                )?;
+            }
+            if let Some(p) = &telemetry {
+                let period = scenario.params.sim.control_period_s;
+                let lines: Vec<String> = out
+                    .cycles
+                    .iter()
+                    .enumerate()
+                    .map(|(k, c)| telemetry_line(k as f64 * period, c))
+                    .collect();
+                write(p, &(lines.join("\n") + "\n"))?;
+            }
+            let json = serde_json::to_string_pretty(&out.summary)?;
+            if let Some(p) = &summary {
+                write(p, &json)?;
+            }
+            if let Some(p) = &plot {
+                let svg =
+                    plot::render(&scenario, &out.summary, out.recorder.trace().unwrap_or(&[]));
+                write(p, &svg)?;
+            }
+            println!("{json}");
+            Ok(())
+        }
+        Command::Bench { scenario } => bench(&Scenario::from_file(&scenario)?),
+    }
+}
+
+/// One period of coordinator telemetry as a JSON line.
+fn telemetry_line(t_s: f64, c: &CycleOutput) -> String {
+    let v = |a: &[glam::DVec2; 4]| a.map(|v| [v.x, v.y]);
+    serde_json::json!({
+        "t_s": t_s,
+        "target": c.target.p.to_array(),
+        "target_reset": c.target.reset,
+        "alpha": c.alpha,
+        "v_ttc": v(&c.ttc.v_mps),
+        "v_oac": v(&c.v_oac),
+        "commands": v(&c.commands),
+        "ttc_status": c.ttc.status,
+        "ttc_taut_residual_m": c.ttc.taut_residual_m,
+        "ttc_reseeded": c.ttc.reseeded,
+        "ttc_solve_us": c.ttc.solve_us,
+        "cycle_us": c.cycle_us,
+    })
+    .to_string()
+}
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// A coordinator for a scenario.
+fn coordinator(scenario: &Scenario, kind: ControllerKind) -> Coordinator {
+    let p = &scenario.params;
+    let ttc = Ttc::new(&p.ttc, &p.robot, TtcConfig::default());
+    let target = TargetTracker::new(
+        scenario.path(),
+        scenario.trajectory.speed_mps,
+        TargetConfig::default(),
+    );
+    let avoidance: Option<Box<dyn AvoidanceController>> = match kind {
+        ControllerKind::Ttc => None,
+        ControllerKind::Apf => Some(Box::new(Apf::new(ApfConfig::default(), &p.robot))),
+    };
+    Coordinator::new(p, ttc, target, avoidance)
+}
+
+struct RunOutput {
+    summary: Summary,
+    recorder: Recorder,
+    cycles: Vec<CycleOutput>,
+}
+
+fn run_in_process(
+    scenario: &Scenario,
+    kind: ControllerKind,
+    keep_trace: bool,
+    progress: bool,
+) -> Result<RunOutput> {
+    let mut coord = coordinator(scenario, kind);
+    let name = coord.controller_name().to_string();
+    let mut cycles = Vec::new();
+    let wall = Instant::now();
+    let (world, recorder) = run_scenario(
+        scenario,
+        |measured, _t| {
+            let out = coord.cycle(measured);
+            cycles.push(out);
+            Control {
+                commands: out.commands,
+                target: out.target.p,
+                ttc_infeasible: out.ttc.status == TtcStatus::Infeasible,
+            }
+        },
+        keep_trace,
+        |p: &Progress| {
+            if progress {
+                eprint!(
+                    "\r[{}] {:>5.1} / {:.1} s simulated, {:.1} s wall, tracking error {:.3} m, contact periods {}   ",
+                    scenario.name,
+                    p.t_s,
+                    p.duration_s,
+                    wall.elapsed().as_secs_f64(),
+                    p.tracking_error_m,
+                    p.collisions
+                );
+            }
+        },
+    )?;
+    if progress {
+        eprintln!();
+    }
+    let summary = recorder.summary(&world, &scenario.name, "in-process", &name);
+    Ok(RunOutput {
+        summary,
+        recorder,
+        cycles,
+    })
+}
+
+/// Median and 99th percentile.
+#[derive(Debug, Serialize)]
+struct Percentiles {
+    p50: f64,
+    p99: f64,
+    max: f64,
+    samples: usize,
+}
+
+fn percentiles(mut v: Vec<f64>) -> Percentiles {
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    Percentiles {
+        p50: at(0.5),
+        p99: at(0.99),
+        max: at(1.0),
+        samples: v.len(),
+    }
+}
+
+#[derive(Serialize)]
+struct Bench {
+    scenario: String,
+    ttc_solve_us: Percentiles,
+    coordinator_cycle_us: Percentiles,
+    ttc_sqp_iterations_mean: f64,
+    sim_control_periods_per_s: f64,
+}
+
+fn bench(scenario: &Scenario) -> Result<()> {
+    let run = run_in_process(scenario, ControllerKind::Apf, false, false)?;
+    if run.cycles.is_empty() {
+        bail!("the scenario has no control period");
+    }
+    let iters = run
+        .cycles
+        .iter()
+        .map(|c| c.ttc.sqp_iterations as f64)
+        .sum::<f64>()
+        / run.cycles.len() as f64;
+    let out = Bench {
+        scenario: scenario.name.clone(),
+        ttc_solve_us: percentiles(run.cycles.iter().map(|c| c.ttc.solve_us).collect()),
+        coordinator_cycle_us: percentiles(run.cycles.iter().map(|c| c.cycle_us).collect()),
+        ttc_sqp_iterations_mean: iters,
+        sim_control_periods_per_s: cdpr_sim::bench::run(100_000).control_periods_per_s,
+    };
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}

@@ -1,0 +1,168 @@
+//! The target `p*_m` the controllers track: where it is on the trajectory, and the target reset
+//! of Section III-A (SPEC section 6).
+
+use cdpr_proto::msg::ObstacleState;
+use cdpr_proto::path::Polyline;
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+/// Settings of the target's progress along the path.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TargetConfig {
+    /// The target never runs more than this arc length ahead of the MP's projection on the path,
+    /// m. After a detour (or while an obstacle blocks the way) the target waits, so that the MP
+    /// catches up and returns to the path instead of cutting a corner to a far target.
+    pub max_lead_m: f64,
+    /// The MP's projection is searched within this arc length around the last one, m, so that a
+    /// path that comes back near itself does not make the MP jump along it.
+    pub projection_window_m: f64,
+    /// Step of the search for the first point outside an obstacle in the target reset, m.
+    pub reset_step_m: f64,
+    /// Margin added to the obstacle's radius and height for the target reset, m (the MP is a
+    /// ball; a target on the cylinder's rim is still a collision).
+    pub reset_margin_m: f64,
+}
+
+impl Default for TargetConfig {
+    fn default() -> Self {
+        Self {
+            max_lead_m: 0.10,
+            projection_window_m: 0.5,
+            reset_step_m: 0.01,
+            reset_margin_m: 0.05,
+        }
+    }
+}
+
+/// The target's state along the path.
+#[derive(Debug, Clone)]
+pub struct TargetTracker {
+    path: Polyline,
+    speed_mps: f64,
+    config: TargetConfig,
+    s_target_m: f64,
+    s_mp_m: f64,
+}
+
+/// The target of one period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Target {
+    /// Target `p*_m` after the reset, m, F_I.
+    pub p: DVec3,
+    /// Arc length of the nominal target (before the reset), m.
+    pub s_nominal_m: f64,
+    /// Arc length of the target after the reset, m.
+    pub s_m: f64,
+    /// Arc length of the MP's projection on the path, m.
+    pub s_mp_m: f64,
+    /// Whether the reset moved the target out of an obstacle.
+    pub reset: bool,
+}
+
+impl TargetTracker {
+    /// A target starting at the beginning of `path`, advancing at `speed_mps`.
+    pub fn new(path: Polyline, speed_mps: f64, config: TargetConfig) -> Self {
+        Self {
+            path,
+            speed_mps,
+            config,
+            s_target_m: 0.0,
+            s_mp_m: 0.0,
+        }
+    }
+
+    /// The path.
+    pub fn path(&self) -> &Polyline {
+        &self.path
+    }
+
+    /// Advances by one period of `dt_s` given the measured MP and the obstacles in view.
+    pub fn advance(&mut self, dt_s: f64, mp: DVec3, obstacles: &[ObstacleState]) -> Target {
+        let w = self.config.projection_window_m;
+        self.s_mp_m = self
+            .path
+            .project_xy_within(mp.truncate(), self.s_mp_m - w, self.s_mp_m + w)
+            .1;
+        let limit = (self.s_mp_m + self.config.max_lead_m).min(self.path.length_m());
+        self.s_target_m = (self.s_target_m + self.speed_mps * dt_s).min(limit.max(self.s_target_m));
+        let s = self.reset(self.s_target_m, obstacles);
+        Target {
+            p: self.path.point_at(s),
+            s_nominal_m: self.s_target_m,
+            s_m: s,
+            s_mp_m: self.s_mp_m,
+            reset: s > self.s_target_m,
+        }
+    }
+
+    /// Target reset (Section III-A): if the target at arc length `s` lies inside an obstacle's
+    /// cylinder (inflated by the margin), move it along the path to the first point outside
+    /// every obstacle. If the path ends inside one, the target stays where it was.
+    pub fn reset(&self, s: f64, obstacles: &[ObstacleState]) -> f64 {
+        let m = self.config.reset_margin_m;
+        let inside = |p: DVec3| {
+            obstacles.iter().any(|o| {
+                (p.truncate() - o.p.truncate()).length() < o.radius_m() + m
+                    && p.z < o.p.z + o.height_m + m
+            })
+        };
+        if !inside(self.path.point_at(s)) {
+            return s;
+        }
+        let mut t = s;
+        while t < self.path.length_m() {
+            t = (t + self.config.reset_step_m).min(self.path.length_m());
+            if !inside(self.path.point_at(t)) {
+                return t;
+            }
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn line() -> Polyline {
+        Polyline::new(vec![DVec3::new(0.0, 0.0, 0.26), DVec3::new(3.0, 0.0, 0.26)])
+    }
+
+    fn obstacle(x: f64, h: f64) -> ObstacleState {
+        ObstacleState {
+            id: 0,
+            p: DVec3::new(x, 0.0, 0.0),
+            diameter_m: 0.32,
+            height_m: h,
+        }
+    }
+
+    #[test]
+    fn target_advances_at_speed_but_waits_for_the_mp() {
+        let mut t = TargetTracker::new(line(), 0.1, TargetConfig::default());
+        // MP stuck at the start: the target stops 0.10 m ahead.
+        let mut last = t.advance(0.02, DVec3::new(0.0, 0.0, 0.26), &[]);
+        for _ in 0..100 {
+            last = t.advance(0.02, DVec3::new(0.0, 0.0, 0.26), &[]);
+        }
+        assert!((last.s_m - 0.10).abs() < 1e-12, "{last:?}");
+        // The MP moves on: the target advances at 0.1 m/s (2 mm per period) again.
+        let next = t.advance(0.02, DVec3::new(0.5, 0.0, 0.26), &[]);
+        assert!((next.s_m - 0.102).abs() < 1e-12, "{next:?}");
+    }
+
+    #[test]
+    fn target_inside_an_obstacle_moves_to_the_first_point_behind_it() {
+        let t = TargetTracker::new(line(), 0.1, TargetConfig::default());
+        // Cylinder at x = 1.5, radius 0.16 + margin 0.05: first point outside is x >= 1.71.
+        let s = t.reset(1.5, &[obstacle(1.5, 0.33)]);
+        assert!((s - 1.71).abs() < 0.011, "{s}");
+        // A target just before the cylinder is left alone.
+        assert_eq!(t.reset(1.2, &[obstacle(1.5, 0.33)]), 1.2);
+        // An obstacle well below the target height does not reset it: 0.1 + 0.05 < 0.26.
+        assert_eq!(t.reset(1.5, &[obstacle(1.5, 0.10)]), 1.5);
+        // The path ends inside the obstacle: the target stays.
+        assert_eq!(t.reset(2.9, &[obstacle(3.0, 0.5)]), 2.9);
+    }
+}
