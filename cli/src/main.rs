@@ -10,12 +10,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use cdpr_coordinator::avoidance::{Apf, ApfConfig, AvoidanceController};
-use cdpr_coordinator::target::{TargetConfig, TargetTracker};
-use cdpr_coordinator::ttc::{Ttc, TtcConfig, TtcStatus};
-use cdpr_coordinator::{Coordinator, CycleOutput};
+use cdpr_coordinator::CycleOutput;
+use cdpr_coordinator::in_process::{self, ControllerKind, InProcessRun};
 use cdpr_proto::scenario::Scenario;
-use cdpr_sim::run::{Control, Progress, Recorder, Summary, run_scenario};
+use cdpr_sim::run::Progress;
 use clap::{Parser, Subcommand, ValueEnum};
 use serde::Serialize;
 
@@ -30,12 +28,22 @@ struct Cli {
     command: Command,
 }
 
+/// Which controllers move the bases (see `cdpr_coordinator::in_process::ControllerKind`).
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum ControllerKind {
-    /// The tracking controller alone (no obstacle avoidance).
+enum ControllerArg {
+    /// The tracking controller alone (no obstacle avoidance, no target reset).
     Ttc,
     /// TTC fused with the artificial-potential-field avoidance baseline.
     Apf,
+}
+
+impl From<ControllerArg> for ControllerKind {
+    fn from(c: ControllerArg) -> Self {
+        match c {
+            ControllerArg::Ttc => ControllerKind::Ttc,
+            ControllerArg::Apf => ControllerKind::Apf,
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -49,7 +57,7 @@ enum Command {
         in_process: bool,
         /// Which controller moves the bases.
         #[arg(long, value_enum, default_value = "apf")]
-        controller: ControllerKind,
+        controller: ControllerArg,
         /// Write the summary JSON here (it is printed on stdout too).
         #[arg(long)]
         summary: Option<PathBuf>,
@@ -90,7 +98,7 @@ fn main() -> Result<()> {
         } => {
             let scenario = Scenario::from_file(&scenario)?;
             let keep_trace = plot.is_some() || trace.is_some();
-            let out = run_in_process(&scenario, controller, keep_trace, !quiet)?;
+            let out = run_in_process(&scenario, controller.into(), keep_trace, !quiet)?;
             if let Some(p) = &trace {
                 write(
                     p,
@@ -147,73 +155,30 @@ fn write(path: &Path, text: &str) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
 }
 
-/// A coordinator for a scenario.
-fn coordinator(scenario: &Scenario, kind: ControllerKind) -> Coordinator {
-    let p = &scenario.params;
-    let ttc = Ttc::new(&p.ttc, &p.robot, TtcConfig::default());
-    let target = TargetTracker::new(
-        scenario.path(),
-        scenario.trajectory.speed_mps,
-        TargetConfig::default(),
-    );
-    let avoidance: Option<Box<dyn AvoidanceController>> = match kind {
-        ControllerKind::Ttc => None,
-        ControllerKind::Apf => Some(Box::new(Apf::new(ApfConfig::default(), &p.robot))),
-    };
-    Coordinator::new(p, ttc, target, avoidance)
-}
-
-struct RunOutput {
-    summary: Summary,
-    recorder: Recorder,
-    cycles: Vec<CycleOutput>,
-}
-
 fn run_in_process(
     scenario: &Scenario,
     kind: ControllerKind,
     keep_trace: bool,
     progress: bool,
-) -> Result<RunOutput> {
-    let mut coord = coordinator(scenario, kind);
-    let name = coord.controller_name().to_string();
-    let mut cycles = Vec::new();
+) -> Result<InProcessRun> {
     let wall = Instant::now();
-    let (world, recorder) = run_scenario(
-        scenario,
-        |measured, _t| {
-            let out = coord.cycle(measured);
-            cycles.push(out);
-            Control {
-                commands: out.commands,
-                target: out.target.p,
-                ttc_infeasible: out.ttc.status == TtcStatus::Infeasible,
-            }
-        },
-        keep_trace,
-        |p: &Progress| {
-            if progress {
-                eprint!(
-                    "\r[{}] {:>5.1} / {:.1} s simulated, {:.1} s wall, tracking error {:.3} m, contact periods {}   ",
-                    scenario.name,
-                    p.t_s,
-                    p.duration_s,
-                    wall.elapsed().as_secs_f64(),
-                    p.tracking_error_m,
-                    p.collisions
-                );
-            }
-        },
-    )?;
+    let run = in_process::run(scenario, kind, keep_trace, |p: &Progress| {
+        if progress {
+            eprint!(
+                "\r[{}] {:>5.1} / {:.1} s simulated, {:.1} s wall, tracking error {:.3} m, contact periods {}   ",
+                scenario.name,
+                p.t_s,
+                p.duration_s,
+                wall.elapsed().as_secs_f64(),
+                p.tracking_error_m,
+                p.collisions
+            );
+        }
+    })?;
     if progress {
         eprintln!();
     }
-    let summary = recorder.summary(&world, &scenario.name, "in-process", &name);
-    Ok(RunOutput {
-        summary,
-        recorder,
-        cycles,
-    })
+    Ok(run)
 }
 
 /// Median and 99th percentile.

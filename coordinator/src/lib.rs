@@ -7,12 +7,14 @@
 //! - [`target`]: the target along the trajectory, and the target reset of Section III-A.
 //! - [`avoidance`]: the controller interface and the artificial potential field.
 //! - [`fusion`]: eq. 13-14.
-//! - [`coordinator`]: one control period, all of the above.
+//! - [`coordinator`]: one control period, all of the above; [`in_process`]: the closed loop
+//!   with the simulator in one process.
 #![warn(missing_docs)]
 
 pub mod avoidance;
 pub mod coordinator;
 pub mod fusion;
+pub mod in_process;
 pub mod target;
 pub mod ttc;
 

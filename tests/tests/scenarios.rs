@@ -1,18 +1,9 @@
 //! Every shipped scenario loads and runs in process with the formation follower, and does what
 //! its description says a controller without avoidance must do.
 
-use std::path::{Path, PathBuf};
-
 use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::{FormationFollower, Summary, run_scenario};
-
-fn scenarios_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios")
-}
-
-fn load(name: &str) -> Scenario {
-    Scenario::from_file(&scenarios_dir().join(format!("{name}.toml"))).unwrap()
-}
+use cdpr_tests::{scenarios_dir, shipped as load};
 
 fn run(s: &Scenario) -> Summary {
     let f = FormationFollower::new(s);

@@ -1,0 +1,98 @@
+//! The `cdpr` command line, run as a separate process.
+
+use std::process::Command;
+
+fn cdpr(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_cdpr"))
+        .args(args)
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .output()
+        .expect("spawn cdpr")
+}
+
+#[test]
+fn run_writes_summary_plot_trace_and_telemetry() {
+    let dir = std::env::temp_dir().join(format!("cdpr-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = |n: &str| dir.join(n).to_string_lossy().into_owned();
+    let out = cdpr(&[
+        "run",
+        "scenarios/straight.toml",
+        "--in-process",
+        "--controller",
+        "ttc",
+        "--summary",
+        &f("s.json"),
+        "--plot",
+        &f("p.svg"),
+        "--trace",
+        &f("t.json"),
+        "--telemetry",
+        &f("tel.jsonl"),
+        "--quiet",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(f("s.json")).unwrap()).unwrap();
+    assert_eq!(
+        summary,
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    );
+    for key in [
+        "scenario",
+        "mode",
+        "controller",
+        "duration_s",
+        "collisions",
+        "min_clearance_m",
+        "tracking_rms_m",
+        "max_cross_track_m",
+        "final_error_m",
+        "reached_goal",
+        "max_base_speed_mps",
+        "mp_passed_over_obstacle",
+        "slack_cable_periods",
+        "ttc_infeasible_periods",
+    ] {
+        assert!(summary.get(key).is_some(), "summary lacks {key}");
+    }
+    assert_eq!(summary["mode"], "in-process");
+    assert_eq!(summary["controller"], "ttc");
+    let svg = std::fs::read_to_string(f("p.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("Top view") && svg.contains("Side view"));
+    let trace: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(f("t.json")).unwrap()).unwrap();
+    assert_eq!(trace.len(), 3000); // 60 s at 50 Hz
+    let tel = std::fs::read_to_string(f("tel.jsonl")).unwrap();
+    assert_eq!(tel.lines().count(), 3000);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn run_needs_a_mode_and_a_readable_scenario() {
+    let out = cdpr(&["run", "scenarios/straight.toml"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--in-process"));
+    let out = cdpr(&["run", "scenarios/nope.toml", "--in-process"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("scenarios/nope.toml"));
+}
+
+#[test]
+fn bench_prints_the_timing_figures() {
+    let out = cdpr(&["bench", "--scenario", "scenarios/straight.toml"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for k in ["ttc_solve_us", "coordinator_cycle_us"] {
+        assert!(v[k]["p50"].as_f64().unwrap() > 0.0);
+        assert!(v[k]["p99"].as_f64().unwrap() >= v[k]["p50"].as_f64().unwrap());
+    }
+}

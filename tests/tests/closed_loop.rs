@@ -1,0 +1,121 @@
+//! The in-process closed loop (sim + coordinator) on shipped scenarios and on scenarios the
+//! shipped set does not list, with the numbers the control issue asks for.
+
+use cdpr_coordinator::in_process::{ControllerKind, run};
+use cdpr_sim::run::Summary;
+use cdpr_tests::{inline, shipped};
+
+fn summary(s: &cdpr_proto::scenario::Scenario, kind: ControllerKind) -> Summary {
+    run(s, kind, false, |_| {}).unwrap().summary
+}
+
+#[test]
+fn ttc_alone_tracks_the_obstacle_free_scenarios() {
+    for name in ["straight", "curve"] {
+        let s = summary(&shipped(name), ControllerKind::Ttc);
+        assert_eq!(s.total_collisions(), 0, "{name}: {s:#?}");
+        assert!(s.tracking_rms_m < 0.02, "{name}: {s:#?}");
+        assert!(s.final_error_m < 0.05 && s.reached_goal, "{name}: {s:#?}");
+        assert_eq!(s.ttc_infeasible_periods, 0, "{name}");
+        assert!(s.max_base_speed_mps <= 0.2 + 1e-12, "{name}");
+        assert_eq!(
+            s.slack_cable_periods, 0,
+            "{name}: four taut cables throughout"
+        );
+    }
+}
+
+#[test]
+fn ttc_alone_tracks_an_unlisted_l_shaped_path() {
+    let s = summary(
+        &inline(
+            r#"
+name = "l-path"
+duration_s = 75.0
+[initial]
+mp_xy = [0.5, -0.5]
+[trajectory]
+waypoints = [[0.5, -0.5], [2.0, -0.5], [2.0, 1.0]]
+speed_mps = 0.05
+"#,
+        ),
+        ControllerKind::Ttc,
+    );
+    assert_eq!(s.total_collisions(), 0, "{s:#?}");
+    assert!(s.tracking_rms_m < 0.02 && s.reached_goal, "{s:#?}");
+    assert_eq!(s.ttc_infeasible_periods, 0);
+}
+
+#[test]
+fn without_avoidance_the_papers_obstacles_are_hit() {
+    for name in ["low-obstacle", "high-obstacle"] {
+        let s = summary(&shipped(name), ControllerKind::Ttc);
+        assert!(s.collisions["mb_obstacle"] > 0, "{name}: {s:#?}");
+        assert!(s.collisions["mp_obstacle"] > 0, "{name}: {s:#?}");
+    }
+}
+
+#[test]
+fn apf_passes_over_the_low_obstacle_and_around_the_high_one() {
+    let low = summary(&shipped("low-obstacle"), ControllerKind::Apf);
+    assert_eq!(low.total_collisions(), 0, "{low:#?}");
+    assert!(low.reached_goal, "{low:#?}");
+    assert!(low.mp_passed_over_obstacle, "{low:#?}");
+    let high = summary(&shipped("high-obstacle"), ControllerKind::Apf);
+    assert_eq!(high.total_collisions(), 0, "{high:#?}");
+    assert!(high.reached_goal, "{high:#?}");
+    assert!(!high.mp_passed_over_obstacle, "{high:#?}");
+}
+
+#[test]
+fn apf_avoids_obstacles_in_unlisted_scenarios() {
+    // A low cylinder stopping slightly off the path, and two tall ones on either side of it.
+    let offset_low = inline(
+        r#"
+name = "offset-low"
+duration_s = 70.0
+[initial]
+mp_xy = [0.0, 0.0]
+[trajectory]
+waypoints = [[0.0, 0.0], [3.0, 0.0]]
+speed_mps = 0.06
+[[obstacles]]
+diameter_m = 0.25
+height_m = 0.3
+path = [{ t_s = 0.0, xy = [1.4, -1.0] }, { t_s = 6.0, xy = [1.4, -0.12] }]
+"#,
+    );
+    let two_high = inline(
+        r#"
+name = "two-high"
+duration_s = 100.0
+[initial]
+mp_xy = [0.0, 0.0]
+[trajectory]
+waypoints = [[0.0, 0.0], [4.0, 0.0]]
+speed_mps = 0.06
+[[obstacles]]
+diameter_m = 0.3
+height_m = 0.9
+path = [{ t_s = 0.0, xy = [1.2, 1.0] }, { t_s = 6.0, xy = [1.2, 0.05] }]
+[[obstacles]]
+diameter_m = 0.3
+height_m = 0.9
+path = [{ t_s = 0.0, xy = [3.0, -1.0] }, { t_s = 20.0, xy = [3.0, -0.05] }]
+"#,
+    );
+    for s in [offset_low, two_high] {
+        let out = summary(&s, ControllerKind::Apf);
+        assert_eq!(out.total_collisions(), 0, "{}: {out:#?}", s.name);
+        assert!(out.reached_goal, "{}: {out:#?}", s.name);
+    }
+}
+
+#[test]
+fn the_closed_loop_is_deterministic() {
+    let s = shipped("low-obstacle");
+    let a = run(&s, ControllerKind::Apf, true, |_| {}).unwrap();
+    let b = run(&s, ControllerKind::Apf, true, |_| {}).unwrap();
+    assert_eq!(a.summary, b.summary);
+    assert_eq!(a.recorder.trace(), b.recorder.trace());
+}
