@@ -61,7 +61,8 @@ enum Command {
         /// Write the summary JSON here (it is printed on stdout too).
         #[arg(long)]
         summary: Option<PathBuf>,
-        /// Write the trajectory plot (top and side views, like the paper's Fig. 8) here (SVG).
+        /// Write the trajectory plot (top and side views, like the paper's Fig. 8) here: SVG, or
+        /// PNG when the name ends in `.png` (labels need a system font, e.g. fonts-dejavu-core).
         #[arg(long)]
         plot: Option<PathBuf>,
         /// Write one JSON line per control period here: time, target, alpha, TTC and avoidance
@@ -122,7 +123,11 @@ fn main() -> Result<()> {
             if let Some(p) = &plot {
                 let svg =
                     plot::render(&scenario, &out.summary, out.recorder.trace().unwrap_or(&[]));
-                write(p, &svg)?;
+                if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+                    plot::write_png(&svg, p)?;
+                } else {
+                    write(p, &svg)?;
+                }
             }
             println!("{json}");
             Ok(())

@@ -3,6 +3,9 @@
 //! height against the obstacles' heights over time, and the tracking error.
 
 use std::fmt::Write;
+use std::path::Path;
+
+use anyhow::{Context, Result};
 
 use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::{Summary, TracePoint};
@@ -389,4 +392,28 @@ pub fn render(scenario: &Scenario, summary: &Summary, trace: &[TracePoint]) -> S
     );
     svg += "</svg>\n";
     svg
+}
+
+/// Rasterises an SVG document to a PNG file (resvg). Text needs a system font; without one the
+/// picture is drawn without its labels, and a warning says so.
+pub fn write_png(svg: &str, path: &Path) -> Result<()> {
+    let mut opt = resvg::usvg::Options::default();
+    opt.fontdb_mut().load_system_fonts();
+    if opt.fontdb.is_empty() {
+        eprintln!(
+            "warning: no system font found; the PNG has no labels (install fonts-dejavu-core)"
+        );
+    }
+    let tree = resvg::usvg::Tree::from_str(svg, &opt).context("rendering the plot")?;
+    let size = tree.size().to_int_size();
+    let mut pixmap = resvg::tiny_skia::Pixmap::new(size.width(), size.height())
+        .context("allocating the plot's pixels")?;
+    resvg::render(
+        &tree,
+        resvg::tiny_skia::Transform::default(),
+        &mut pixmap.as_mut(),
+    );
+    pixmap
+        .save_png(path)
+        .with_context(|| format!("cannot write {}", path.display()))
 }

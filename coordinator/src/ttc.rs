@@ -29,7 +29,10 @@
 //!   re-seed from bases the avoidance controller moved), every step still exists and reduces the
 //!   violation, by at most `eps3` per period, instead of being infeasible.
 //! - **Pair bound.** A pair already farther apart than `eps2` (the avoidance controller may
-//!   spread the bases beyond it) may not grow: its bound is `max(eps2, current distance)`.
+//!   spread the bases beyond it, e.g. to lift the MP over an obstacle) must close by `eps3` per
+//!   period until it is back within: its bound is `max(eps2, current distance - eps3)`. (Eq. 15
+//!   alone would leave it spread: its cross-product term charges the MP's descent, since
+//!   `(b'_i - b_partner)` is horizontal and the descent vertical.)
 //! - **Separation.** A linearised minimum distance between bases (their footprints' diagonal,
 //!   0.36 m) that eq. 15 lacks: without it, tracking at full speed tilts the square until one
 //!   pair of boxes touches.
@@ -416,10 +419,11 @@ impl Ttc {
             prog.soc(&rows);
         }
 
-        // ||b'_i - b'_j|| <= max(eps2, current): all six pairs (anchors share one height).
+        // ||b'_i - b'_j|| <= eps2 for all six pairs (anchors share one height); a pair already
+        // beyond it must close by eps3 per period until it is back within.
         for i in 0..NUM_BASES {
             for j in i + 1..NUM_BASES {
-                let bound = eps2.max((b_ref[i] - b_ref[j]).truncate().length());
+                let bound = eps2.max((b_ref[i] - b_ref[j]).truncate().length() - eps3);
                 prog.soc(&[
                     (&[], bound),
                     (&[(bx(i), -1.0), (bx(j), 1.0)], 0.0),
@@ -569,14 +573,14 @@ mod tests {
         }
         assert_eq!(out.status, TtcStatus::Solved, "{out:?}");
         assert!(out.taut_residual_m < 1e-3);
-        // No pair grew beyond max(eps2, where it started).
-        let start = nominal_bases(DVec2::ZERO, 0.45);
-        for i in 1..4 {
+        // The pairs spread beyond eps2 closed again: every pair is back within 0.6 m, and the
+        // MP back down near the target height (the diagonals at eps2 hang it at 0.2675 m).
+        for i in 0..4 {
             for j in i + 1..4 {
-                let limit = 0.6f64.max((start[i] - start[j]).length());
-                assert!((out.anchors[i] - out.anchors[j]).length() <= limit + 1e-6);
+                assert!((out.anchors[i] - out.anchors[j]).length() <= 0.6 + 1e-6);
             }
         }
+        assert!(out.mp.z < 0.27, "{:?}", out.mp);
     }
 
     #[test]
