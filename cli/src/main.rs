@@ -4,6 +4,7 @@
 //!   [--plot OUT.svg]`: the closed loop sim + coordinator in one process.
 //! - `cdpr bench`: speed figures as one JSON object.
 
+mod launch;
 mod plot;
 
 use std::path::{Path, PathBuf};
@@ -52,9 +53,21 @@ enum Command {
     Run {
         /// Scenario file (TOML, see docs/SCENARIOS.md).
         scenario: PathBuf,
-        /// Run sim and coordinator in this process (the only mode so far).
-        #[arg(long, required = true)]
+        /// Run sim and coordinator in this process.
+        #[arg(
+            long,
+            conflicts_with = "distributed",
+            required_unless_present = "distributed"
+        )]
         in_process: bool,
+        /// Run the sim, four base agents and the coordinator as separate processes on localhost
+        /// over Zenoh.
+        #[arg(long)]
+        distributed: bool,
+        /// Clock of a distributed run: `realtime`, or `lockstep` (deterministic, as fast as the
+        /// machine allows).
+        #[arg(long, default_value = "realtime")]
+        clock: String,
         /// Which controller moves the bases.
         #[arg(long, value_enum, default_value = "apf")]
         controller: ControllerArg,
@@ -77,6 +90,13 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// The main job: the low-obstacle scenario, distributed over Zenoh on localhost, in real
+    /// time, with its plot (`low-obstacle.png`).
+    Demo {
+        /// Where to draw the plot.
+        #[arg(long, default_value = "low-obstacle.png")]
+        plot: PathBuf,
+    },
     /// Speed figures as one JSON object.
     Bench {
         /// Scenario whose control periods are timed.
@@ -90,6 +110,8 @@ fn main() -> Result<()> {
         Command::Run {
             scenario,
             in_process: _,
+            distributed,
+            clock,
             controller,
             summary,
             plot,
@@ -97,6 +119,16 @@ fn main() -> Result<()> {
             trace,
             quiet,
         } => {
+            if distributed {
+                return run_distributed(
+                    &scenario,
+                    &clock,
+                    controller,
+                    summary.as_deref(),
+                    plot.as_deref(),
+                    trace.as_deref(),
+                );
+            }
             let scenario = Scenario::from_file(&scenario)?;
             let keep_trace = plot.is_some() || trace.is_some();
             let out = run_in_process(&scenario, controller.into(), keep_trace, !quiet)?;
@@ -132,6 +164,14 @@ fn main() -> Result<()> {
             println!("{json}");
             Ok(())
         }
+        Command::Demo { plot } => run_distributed(
+            Path::new("scenarios/low-obstacle.toml"),
+            "realtime",
+            ControllerArg::Apf,
+            None,
+            Some(&plot),
+            None,
+        ),
         Command::Bench { scenario } => bench(&Scenario::from_file(&scenario)?),
     }
 }
@@ -154,6 +194,65 @@ fn telemetry_line(t_s: f64, c: &CycleOutput) -> String {
         "cycle_us": c.cycle_us,
     })
     .to_string()
+}
+
+/// A distributed run on localhost: six processes over Zenoh; the same summary and plot as an
+/// in-process run, with `mode = "distributed"`.
+fn run_distributed(
+    scenario_path: &Path,
+    clock: &str,
+    controller: ControllerArg,
+    summary_path: Option<&Path>,
+    plot: Option<&Path>,
+    trace_path: Option<&Path>,
+) -> Result<()> {
+    if !matches!(clock, "realtime" | "lockstep") {
+        bail!("--clock {clock:?}: expected realtime or lockstep");
+    }
+    let scenario = Scenario::from_file(scenario_path)?;
+    let controller = match controller {
+        ControllerArg::Ttc => "ttc",
+        ControllerArg::Apf => "apf",
+    };
+    launch::install_signal_handler();
+    let mut fleet = launch::Fleet::start(&launch::Launch {
+        scenario: scenario_path,
+        clock,
+        controller,
+        trace: plot.is_some() || trace_path.is_some(),
+    })?;
+    let status = fleet.wait_for_sim()?;
+    fleet.shutdown();
+    if !status.success() {
+        bail!("the sim node failed ({status})");
+    }
+    let dir = fleet.dir.clone();
+    let json =
+        std::fs::read_to_string(dir.join("summary.json")).context("the sim wrote no summary")?;
+    let summary: cdpr_sim::run::Summary = serde_json::from_str(&json)?;
+    if let Some(p) = summary_path {
+        write(p, &json)?;
+    }
+    let trace: Vec<cdpr_sim::run::TracePoint> =
+        match std::fs::read_to_string(dir.join("trace.json")) {
+            Ok(t) => serde_json::from_str(&t)?,
+            Err(_) => Vec::new(),
+        };
+    if let Some(p) = trace_path {
+        write(p, &serde_json::to_string(&trace)?)?;
+    }
+    if let Some(p) = plot {
+        let svg = plot::render(&scenario, &summary, &trace);
+        if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+            plot::write_png(&svg, p)?;
+        } else {
+            write(p, &svg)?;
+        }
+        eprintln!("plot: {}", p.display());
+    }
+    println!("{json}");
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {

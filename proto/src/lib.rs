@@ -5,6 +5,7 @@
 //! - [`params`]: every number of SPEC section 2 and Table I, with the paper's values as defaults,
 //!   loadable from TOML and validated.
 //! - [`frames`]: `F_I` <-> `F_M` (SPEC section 3), base numbering, nominal layouts.
+//! - [`keys`]: key expressions under a configurable prefix, process roles.
 //! - [`msg`]: messages that cross the network (state snapshot, base command, base status), with a
 //!   schema version.
 //! - [`scenario`]: the scenario file format (SPEC section 9); [`path`]: the target polyline.
@@ -12,6 +13,7 @@
 
 pub mod error;
 pub mod frames;
+pub mod keys;
 pub mod msg;
 pub mod params;
 pub mod path;

@@ -163,6 +163,11 @@ pub struct BaseCommand {
     pub valid_until_s: f64,
     /// Commanded planar velocity of the base, m/s, F_I.
     pub v_mps: DVec2,
+    /// Sequence number of the state snapshot the command was computed from (for latency
+    /// measurement and lockstep).
+    pub state_seq: u64,
+    /// The coordinator's compute time for this period, us (for latency accounting).
+    pub compute_us: f64,
 }
 
 impl BaseCommand {
@@ -209,6 +214,78 @@ impl Message for BaseCommand {
         if !self.v_mps.is_finite() {
             return Err(MessageError::NonFinite("v_mps"));
         }
+        Ok(())
+    }
+}
+
+/// The velocity a base agent sends to its motors in one period; in simulation the sim moves
+/// the base with it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AppliedVelocity {
+    /// [`SCHEMA_VERSION`].
+    pub schema: u32,
+    /// Base id, 1..=4.
+    pub base_id: u8,
+    /// Sequence number of the state snapshot this period answers (lockstep), or of the last one
+    /// seen.
+    pub state_seq: u64,
+    /// Sequence number of the command applied (0: none, the agent is holding or stopping).
+    pub cmd_seq: u64,
+    /// Velocity sent to the motors, m/s, F_I.
+    pub v_mps: DVec2,
+    /// Coordinator compute time of the applied command, us (copied from it).
+    pub compute_us: f64,
+    /// When the agent applied it, s (its clock; in real time the shared UNIX clock).
+    pub t_apply_s: f64,
+}
+
+impl Message for AppliedVelocity {
+    fn schema(&self) -> u32 {
+        self.schema
+    }
+
+    fn check(&self) -> Result<(), MessageError> {
+        check_base_id(self.base_id)?;
+        if !(self.v_mps.is_finite() && self.compute_us.is_finite()) {
+            return Err(MessageError::NonFinite("v_mps"));
+        }
+        Ok(())
+    }
+}
+
+/// What the coordinator did in one control period (its telemetry key).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Telemetry {
+    /// [`SCHEMA_VERSION`].
+    pub schema: u32,
+    /// Sequence number of the state snapshot answered.
+    pub state_seq: u64,
+    /// Time of that snapshot, s.
+    pub t_s: f64,
+    /// Target `p*_m` tracked, m.
+    pub target: DVec3,
+    /// Fusion weight of the obstacle-avoidance controller.
+    pub alpha: f64,
+    /// TTC velocities, m/s, per base.
+    pub v_ttc_mps: [DVec2; NUM_BASES],
+    /// Avoidance velocities, m/s, per base.
+    pub v_oac_mps: [DVec2; NUM_BASES],
+    /// Commands sent, m/s, per base.
+    pub commands_mps: [DVec2; NUM_BASES],
+    /// TTC status (`solved`, `restoring`, `infeasible`).
+    pub ttc_status: String,
+    /// Why the coordinator holds still, if it does.
+    pub holding: Option<String>,
+    /// Compute time of the period, us.
+    pub cycle_us: f64,
+}
+
+impl Message for Telemetry {
+    fn schema(&self) -> u32 {
+        self.schema
+    }
+
+    fn check(&self) -> Result<(), MessageError> {
         Ok(())
     }
 }
@@ -292,6 +369,8 @@ mod tests {
             stamp_s: 1.0,
             valid_until_s: 1.05,
             v_mps: DVec2::new(0.1, -0.05),
+            state_seq: 6,
+            compute_us: 250.0,
         }
     }
 

@@ -4,6 +4,9 @@
 //!   formation follower (no avoidance) and prints what happened.
 //! - `cdpr-sim equilibrium`: settles the MP dynamically under anchor sets read from stdin.
 //! - `cdpr-sim bench`: simulated control periods per second on one thread.
+//! - `cdpr-sim node SCENARIO.toml`: the simulator as a Zenoh process (see `node.rs`).
+
+mod node;
 
 use std::io::Read;
 use std::path::PathBuf;
@@ -52,6 +55,36 @@ enum Command {
         #[arg(long, default_value_t = 600.0)]
         max_time_s: f64,
     },
+    /// Run the simulator as a Zenoh node: publishes the measured state, moves the bases with the
+    /// velocities their agents apply, writes the summary at the end.
+    Node {
+        /// Scenario file.
+        scenario: PathBuf,
+        /// Key prefix.
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Endpoint to listen on (repeatable).
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Endpoint to connect to (repeatable).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// `realtime` or `lockstep`.
+        #[arg(long, default_value = "realtime")]
+        clock: String,
+        /// Write the summary here.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Write the trace here.
+        #[arg(long)]
+        trace: Option<PathBuf>,
+        /// Write one JSON line per period (wall time, applied velocities) here.
+        #[arg(long)]
+        events: Option<PathBuf>,
+        /// Controller name for the summary.
+        #[arg(long, default_value = "apf")]
+        controller: String,
+    },
     /// Benchmark the simulator: control periods per wall-clock second on one thread (JSON).
     Bench {
         /// Control periods to time.
@@ -68,6 +101,49 @@ fn main() -> Result<()> {
             quiet,
         } => run(&scenario, summary.as_deref(), quiet),
         Command::Equilibrium { params, max_time_s } => equilibrium(params, max_time_s),
+        Command::Node {
+            scenario,
+            prefix,
+            listen,
+            connect,
+            clock,
+            summary,
+            trace,
+            events,
+            controller,
+        } => {
+            let lockstep = match clock.as_str() {
+                "realtime" => false,
+                "lockstep" => true,
+                other => bail!("--clock {other:?}: expected realtime or lockstep"),
+            };
+            let mut net = cdpr_net::NetConfig::default().with_env()?;
+            if let Some(p) = prefix {
+                net.prefix = p;
+            }
+            if !listen.is_empty() {
+                net.listen = listen;
+            }
+            if !connect.is_empty() {
+                net.connect = connect;
+            }
+            cdpr_net::init_log();
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()?;
+            rt.block_on(node::run(node::NodeOptions {
+                scenario,
+                net,
+                lockstep,
+                lockstep_timeout_s: 5.0,
+                summary,
+                trace,
+                events,
+                controller,
+                startup_timeout_s: 30.0,
+            }))
+        }
         Command::Bench { periods } => {
             if periods == 0 {
                 bail!("--periods must be at least 1");

@@ -1,0 +1,205 @@
+//! The agent's state machine, driven directly.
+
+use super::*;
+use cdpr_proto::keys::Role;
+
+const DT: f64 = 0.02;
+
+fn agent() -> AgentCore {
+    let mut a = AgentCore::new(2, AgentConfig::default(), Role::all());
+    for r in Role::all() {
+        a.on_peer(r, true);
+    }
+    a
+}
+
+fn cmd(seq: u64, t: f64, v: DVec2) -> BaseCommand {
+    BaseCommand {
+        schema: SCHEMA_VERSION,
+        base_id: 2,
+        seq,
+        stamp_s: t,
+        valid_until_s: t + 0.1,
+        v_mps: v,
+        state_seq: seq,
+        compute_us: 100.0,
+    }
+}
+
+/// Runs the agent for `n` periods from `t0`, with fresh state and commands of velocity `v`.
+fn drive(a: &mut AgentCore, t0: f64, n: u64, v: DVec2, seq0: u64) -> f64 {
+    let mut t = t0;
+    for k in 0..n {
+        a.on_state(t);
+        a.on_command(cmd(seq0 + k, t, v), t).unwrap();
+        a.tick(t, DT);
+        t += DT;
+    }
+    t
+}
+
+#[test]
+fn follows_valid_commands_with_the_acceleration_limit() {
+    let mut a = agent();
+    assert_eq!(a.mode(), AgentMode::Idle);
+    let v = DVec2::new(0.15, 0.0);
+    a.on_state(0.0);
+    a.on_command(cmd(1, 0.0, v), 0.0).unwrap();
+    // 1 m/s^2 over 20 ms: 0.02 m/s per period.
+    assert!((a.tick(0.0, DT) - DVec2::new(0.02, 0.0)).length() < 1e-12);
+    assert_eq!(a.mode(), AgentMode::Running);
+    drive(&mut a, DT, 20, v, 2);
+    assert!((a.applied() - v).length() < 1e-12);
+}
+
+#[test]
+fn refuses_bad_commands_and_counts_them() {
+    let mut a = agent();
+    a.on_state(1.0);
+    a.on_command(cmd(5, 1.0, DVec2::new(0.1, 0.0)), 1.0)
+        .unwrap();
+    // Replayed and older.
+    assert!(matches!(
+        a.on_command(cmd(5, 1.0, DVec2::ZERO), 1.0),
+        Err(Rejection::OutOfOrder { .. })
+    ));
+    assert!(matches!(
+        a.on_command(cmd(4, 1.0, DVec2::ZERO), 1.0),
+        Err(Rejection::OutOfOrder { .. })
+    ));
+    // Stale: made at 0.5, valid until 0.6, arriving at 1.0.
+    assert!(matches!(
+        a.on_command(cmd(6, 0.5, DVec2::ZERO), 1.0),
+        Err(Rejection::Stale { .. })
+    ));
+    // Too fast, non-finite, other base.
+    assert!(matches!(
+        a.on_command(cmd(7, 1.0, DVec2::new(0.3, 0.0)), 1.0),
+        Err(Rejection::Invalid(_))
+    ));
+    assert!(matches!(
+        a.on_command(cmd(8, 1.0, DVec2::new(f64::NAN, 0.0)), 1.0),
+        Err(Rejection::Invalid(_))
+    ));
+    let mut other = cmd(9, 1.0, DVec2::ZERO);
+    other.base_id = 3;
+    assert!(matches!(
+        a.on_command(other, 1.0),
+        Err(Rejection::Invalid(_))
+    ));
+    // Garbage bytes and another schema.
+    assert!(matches!(
+        a.on_command_bytes(b"\x00\xffgarbage", 1.0),
+        Err(Rejection::Malformed(_))
+    ));
+    let mut v2 = cmd(10, 1.0, DVec2::ZERO);
+    v2.schema = 2;
+    assert!(matches!(
+        a.on_command_bytes(&v2.to_json(), 1.0),
+        Err(Rejection::Malformed(_))
+    ));
+    let r = a.rejected();
+    assert_eq!(
+        (r.out_of_order, r.stale, r.invalid, r.malformed),
+        (2, 1, 3, 2)
+    );
+    // The valid command is still the one followed.
+    assert_eq!(a.command().unwrap().seq, 5);
+}
+
+#[test]
+fn an_agent_fed_only_garbage_keeps_still() {
+    let mut a = agent();
+    let mut t = 0.0;
+    for k in 0..100 {
+        a.on_state(t);
+        let _ = a.on_command_bytes(b"{\"v_mps\": [1, 1]}", t);
+        let _ = a.on_command(cmd(k + 1, t - 1.0, DVec2::new(0.2, 0.0)), t); // all stale
+        assert_eq!(a.tick(t, DT), DVec2::ZERO);
+        t += DT;
+    }
+    assert_eq!(a.mode(), AgentMode::Idle);
+}
+
+fn stops_within_bound(
+    mut a: AgentCore,
+    lose: impl FnOnce(&mut AgentCore),
+    keep_state: bool,
+    keep_cmds: bool,
+) -> StopReason {
+    let v = DVec2::new(0.2, 0.0);
+    let mut t = drive(&mut a, 0.0, 50, v, 1);
+    lose(&mut a);
+    let lost_at = t;
+    let mut seq = 1000;
+    while a.applied() != DVec2::ZERO {
+        if keep_state {
+            a.on_state(t);
+        }
+        if keep_cmds {
+            let _ = a.on_command(cmd(seq, t, v), t);
+            seq += 1;
+        }
+        a.tick(t, DT);
+        t += DT;
+        assert!(t - lost_at < 1.0, "never stopped");
+    }
+    let bound = AgentConfig::default().worst_stop_time_s() + 2.0 * DT;
+    assert!(
+        t - lost_at <= bound,
+        "stopped after {} s > {bound} s",
+        t - lost_at
+    );
+    assert!(matches!(a.mode(), AgentMode::Stopped));
+    a.stop_reason().cloned().unwrap()
+}
+
+#[test]
+fn stops_on_its_own_when_anything_is_lost() {
+    // Command stream lapses (state still fresh).
+    assert_eq!(
+        stops_within_bound(agent(), |_| {}, true, false),
+        StopReason::CommandLapsed
+    );
+    // State goes stale (commands still arriving).
+    assert_eq!(
+        stops_within_bound(agent(), |_| {}, false, true),
+        StopReason::StateStale
+    );
+    // Another base vanishes: stop at once although commands and state keep coming.
+    assert_eq!(
+        stops_within_bound(agent(), |a| a.on_peer(Role::Base(4), false), true, true),
+        StopReason::PeerLost(Role::Base(4))
+    );
+    assert_eq!(
+        stops_within_bound(agent(), |a| a.on_peer(Role::Coordinator, false), true, true),
+        StopReason::PeerLost(Role::Coordinator)
+    );
+    assert_eq!(
+        stops_within_bound(agent(), AgentCore::shutdown, true, true),
+        StopReason::Shutdown
+    );
+}
+
+#[test]
+fn resumes_only_with_everything_back_and_a_fresh_command() {
+    let mut a = agent();
+    let v = DVec2::new(0.1, 0.0);
+    let mut t = drive(&mut a, 0.0, 20, v, 1);
+    a.on_peer(Role::Sim, false);
+    for _ in 0..20 {
+        a.on_state(t);
+        let _ = a.on_command(cmd(100 + (t * 1000.0) as u64, t, v), t);
+        a.tick(t, DT);
+        t += DT;
+    }
+    assert_eq!(a.mode(), AgentMode::Stopped);
+    assert_eq!(a.applied(), DVec2::ZERO);
+    a.on_peer(Role::Sim, true);
+    t = drive(&mut a, t, 10, v, 10_000);
+    assert_eq!(a.mode(), AgentMode::Running);
+    assert!(a.applied().x > 0.0);
+    let s = a.status(t);
+    assert_eq!(s.base_id, 2);
+    assert!(s.stop_reason.is_none());
+}

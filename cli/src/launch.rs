@@ -1,0 +1,231 @@
+//! The localhost launcher of the distributed system: the sim node, four base agents and the
+//! coordinator as separate processes, in Zenoh peer mode with multicast scouting off and
+//! explicit endpoints (each process listens on its own free port and connects to every other:
+//! a full mesh, no router), under a unique key prefix.
+//!
+//! The children run in their own process group, so a Ctrl-C at the terminal reaches only the
+//! launcher, which then stops them in order: the bases first (they decelerate to rest), then
+//! the coordinator and the sim. Children never outlive the launcher: dropping [`Fleet`] ends
+//! whatever is left.
+
+use std::net::TcpListener;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    INTERRUPTED.store(true, Ordering::SeqCst);
+}
+
+/// Installs the launcher's SIGINT/SIGTERM handler (sets a flag the wait loop reads).
+pub fn install_signal_handler() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+/// Whether Ctrl-C (or SIGTERM) arrived.
+pub fn interrupted() -> bool {
+    INTERRUPTED.load(Ordering::SeqCst)
+}
+
+/// One child process with its role.
+pub struct Proc {
+    /// `sim`, `coordinator`, `base-1` ...
+    pub name: String,
+    /// The process.
+    pub child: Child,
+}
+
+/// The running processes of one CDPR.
+pub struct Fleet {
+    /// Every child, agents first.
+    pub procs: Vec<Proc>,
+    /// Where the sim writes its summary and trace.
+    pub dir: PathBuf,
+}
+
+/// Options of a distributed run.
+pub struct Launch<'a> {
+    /// Scenario file.
+    pub scenario: &'a Path,
+    /// `realtime` or `lockstep`.
+    pub clock: &'a str,
+    /// `ttc` or `apf`.
+    pub controller: &'a str,
+    /// Ask the sim for a trace (for the plot).
+    pub trace: bool,
+}
+
+/// Free TCP ports on the loopback, held until all are chosen.
+pub fn free_ports(n: usize) -> Result<Vec<u16>> {
+    let listeners: Vec<TcpListener> = (0..n)
+        .map(|_| TcpListener::bind("127.0.0.1:0"))
+        .collect::<std::io::Result<_>>()
+        .context("no free port on 127.0.0.1")?;
+    listeners
+        .iter()
+        .map(|l| Ok(l.local_addr()?.port()))
+        .collect()
+}
+
+/// The path of a sibling binary of this executable.
+pub fn sibling(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    let dir = exe.parent().context("no directory for the executable")?;
+    let p = dir.join(name);
+    if !p.exists() {
+        bail!(
+            "{} not found next to {}: build the whole workspace (cargo build --release --workspace)",
+            name,
+            exe.display()
+        );
+    }
+    Ok(p)
+}
+
+impl Fleet {
+    /// Starts the six processes.
+    pub fn start(opts: &Launch) -> Result<Self> {
+        let ports = free_ports(6)?;
+        let endpoint = |p: u16| format!("tcp/127.0.0.1:{p}");
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)?
+            .subsec_nanos();
+        let prefix = format!("cdpr/run-{}-{nanos}", std::process::id());
+        let dir = std::env::temp_dir().join(format!("cdpr-run-{}-{nanos}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let net_args = |k: usize| {
+            let mut a = vec![
+                "--prefix".to_string(),
+                prefix.clone(),
+                "--listen".into(),
+                endpoint(ports[k]),
+            ];
+            for (j, p) in ports.iter().enumerate() {
+                if j != k {
+                    a.push("--connect".into());
+                    a.push(endpoint(*p));
+                }
+            }
+            a
+        };
+        let mut fleet = Fleet {
+            procs: Vec::new(),
+            dir: dir.clone(),
+        };
+        let agent = sibling("cdpr-base-agent")?;
+        for id in 1..=4u8 {
+            let mut c = Command::new(&agent);
+            c.args(["--id", &id.to_string(), "--clock", opts.clock]);
+            c.args(net_args(id as usize - 1));
+            fleet.spawn(format!("base-{id}"), c)?;
+        }
+        let mut c = Command::new(sibling("cdpr-coordinator")?);
+        c.arg(opts.scenario);
+        c.args(["--controller", opts.controller, "--clock", opts.clock]);
+        c.args(net_args(4));
+        fleet.spawn("coordinator".into(), c)?;
+        let mut c = Command::new(sibling("cdpr-sim")?);
+        c.arg("node").arg(opts.scenario);
+        c.args(["--clock", opts.clock, "--controller", opts.controller]);
+        c.arg("--summary").arg(dir.join("summary.json"));
+        c.arg("--events").arg(dir.join("events.jsonl"));
+        if opts.trace {
+            c.arg("--trace").arg(dir.join("trace.json"));
+        }
+        c.args(net_args(5));
+        c.stdout(std::process::Stdio::null());
+        fleet.spawn("sim".into(), c)?;
+        Ok(fleet)
+    }
+
+    fn spawn(&mut self, name: String, mut c: Command) -> Result<()> {
+        // Own process group: the terminal's Ctrl-C goes to the launcher only.
+        c.process_group(0);
+        let child = c.spawn().with_context(|| format!("cannot start {name}"))?;
+        self.procs.push(Proc { name, child });
+        Ok(())
+    }
+
+    /// Waits for the sim to finish the scenario, watching for Ctrl-C and for a child dying.
+    pub fn wait_for_sim(&mut self) -> Result<ExitStatus> {
+        loop {
+            if interrupted() {
+                self.shutdown();
+                bail!("interrupted: every process stopped, bases first");
+            }
+            for p in &mut self.procs {
+                if let Some(status) = p.child.try_wait()? {
+                    if p.name == "sim" {
+                        return Ok(status);
+                    }
+                    if !status.success() {
+                        let name = p.name.clone();
+                        self.shutdown();
+                        bail!("{name} exited with {status} before the run ended");
+                    }
+                }
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Stops every child: SIGINT to the agents (they brake to rest and exit), then to the
+    /// coordinator and the sim; whatever is still running after a grace period is killed.
+    pub fn shutdown(&mut self) {
+        let groups: [&[&str]; 2] = [
+            &["base-1", "base-2", "base-3", "base-4"],
+            &["coordinator", "sim"],
+        ];
+        for group in groups {
+            for p in self
+                .procs
+                .iter_mut()
+                .filter(|p| group.contains(&p.name.as_str()))
+            {
+                if p.child.try_wait().ok().flatten().is_none() {
+                    signal(&p.child, libc::SIGINT);
+                }
+            }
+            let deadline = Instant::now() + Duration::from_secs(3);
+            while Instant::now() < deadline
+                && self
+                    .procs
+                    .iter_mut()
+                    .filter(|p| group.contains(&p.name.as_str()))
+                    .any(|p| p.child.try_wait().ok().flatten().is_none())
+            {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+        for p in &mut self.procs {
+            if p.child.try_wait().ok().flatten().is_none() {
+                let _ = p.child.kill();
+                let _ = p.child.wait();
+            }
+        }
+    }
+}
+
+/// Sends a signal to a child.
+pub fn signal(child: &Child, sig: libc::c_int) {
+    // SAFETY: kill(2) on the pid of a child we own and have not reaped.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, sig);
+    }
+}
+
+impl Drop for Fleet {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}

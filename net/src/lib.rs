@@ -1,0 +1,250 @@
+//! The network adapter of every CDPR process: Zenoh session configuration (peer mode with
+//! explicit endpoints and multicast scouting off by default; client or router for a lab network),
+//! JSON payloads with a declared encoding and a schema check, liveliness tokens, and the clock.
+//!
+//! Nothing here knows about control; the processes' logic lives in libraries without Zenoh.
+#![warn(missing_docs)]
+
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use anyhow::{Context, Result, bail};
+use cdpr_proto::keys::{Keys, Role};
+use cdpr_proto::msg::{Message, MessageError};
+use serde::{Deserialize, Serialize};
+use zenoh::Session;
+use zenoh::bytes::Encoding;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::{Sample, SampleKind};
+
+/// How a process joins the Zenoh network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Peer to peer (default; no router needed). Every peer should listen, so that gossip builds
+    /// a full mesh.
+    #[default]
+    Peer,
+    /// Client of a router (`connect` names the router).
+    Client,
+    /// A router itself.
+    Router,
+}
+
+/// Network settings of one process. Environment variables override them in Zenoh's style:
+/// `CDPR_MODE`, `CDPR_LISTEN` and `CDPR_CONNECT` (comma-separated endpoints), `CDPR_PREFIX`,
+/// `CDPR_LEASE_MS`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetConfig {
+    /// Peer, client or router.
+    pub mode: Mode,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (never every interface by default).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    /// Prefix of every key.
+    pub prefix: String,
+    /// Link lease, ms: a peer that stops answering is declared gone after this (Zenoh's default
+    /// is 10 s; the stop logic needs it short).
+    pub lease_ms: u64,
+    /// Keep-alive messages per lease.
+    pub keep_alive: u32,
+    /// TLS certificate files, reserved for the security work (not used yet).
+    pub tls: Option<TlsFiles>,
+}
+
+/// TLS file paths (reserved).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsFiles {
+    /// Root CA certificate.
+    pub root_ca: String,
+    /// This process's certificate.
+    pub cert: String,
+    /// Its private key.
+    pub key: String,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Peer,
+            listen: vec![],
+            connect: vec![],
+            prefix: cdpr_proto::keys::DEFAULT_PREFIX.to_string(),
+            lease_ms: 1000,
+            keep_alive: 4,
+            tls: None,
+        }
+    }
+}
+
+impl NetConfig {
+    /// Applies the `CDPR_*` environment overrides.
+    pub fn with_env(mut self) -> Result<Self> {
+        let list = |v: String| -> Vec<String> {
+            v.split(',')
+                .map(str::trim)
+                .filter(|s| !s.is_empty())
+                .map(String::from)
+                .collect()
+        };
+        if let Ok(m) = std::env::var("CDPR_MODE") {
+            self.mode = match m.as_str() {
+                "peer" => Mode::Peer,
+                "client" => Mode::Client,
+                "router" => Mode::Router,
+                other => bail!("CDPR_MODE = {other:?}: expected peer, client or router"),
+            };
+        }
+        if let Ok(v) = std::env::var("CDPR_LISTEN") {
+            self.listen = list(v);
+        }
+        if let Ok(v) = std::env::var("CDPR_CONNECT") {
+            self.connect = list(v);
+        }
+        if let Ok(v) = std::env::var("CDPR_PREFIX") {
+            self.prefix = v;
+        }
+        if let Ok(v) = std::env::var("CDPR_LEASE_MS") {
+            self.lease_ms = v
+                .parse()
+                .with_context(|| format!("CDPR_LEASE_MS = {v:?}"))?;
+        }
+        Ok(self)
+    }
+
+    /// The key expressions under this configuration's prefix.
+    pub fn keys(&self) -> Result<Keys> {
+        Ok(Keys::new(&self.prefix)?)
+    }
+
+    /// The Zenoh configuration.
+    pub fn zenoh_config(&self) -> Result<zenoh::Config> {
+        if self.lease_ms < 100 || self.keep_alive == 0 {
+            bail!("lease_ms must be >= 100 and keep_alive >= 1");
+        }
+        let mut c = zenoh::Config::default();
+        let mode = match self.mode {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        };
+        let set = |c: &mut zenoh::Config, k: &str, v: String| {
+            c.insert_json5(k, &v)
+                .map_err(|e| anyhow::anyhow!("zenoh config {k} = {v}: {e}"))
+        };
+        set(&mut c, "mode", format!("{mode:?}"))?;
+        set(
+            &mut c,
+            "listen/endpoints",
+            serde_json::to_string(&self.listen)?,
+        )?;
+        set(
+            &mut c,
+            "connect/endpoints",
+            serde_json::to_string(&self.connect)?,
+        )?;
+        set(&mut c, "scouting/multicast/enabled", "false".into())?;
+        set(&mut c, "transport/link/tx/lease", self.lease_ms.to_string())?;
+        set(
+            &mut c,
+            "transport/link/tx/keep_alive",
+            self.keep_alive.to_string(),
+        )?;
+        Ok(c)
+    }
+
+    /// Opens a session.
+    pub async fn open(&self) -> Result<Session> {
+        zenoh::open(self.zenoh_config()?)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))
+    }
+}
+
+/// Seconds since the UNIX epoch: the shared clock of real-time mode (NTP or PTP on a lab
+/// network; one clock on localhost).
+pub fn now_s() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// A publisher of one message type on one key: JSON with `application/json` encoding,
+/// real-time priority, express, dropping rather than blocking under congestion (a late control
+/// message is worthless).
+pub async fn publisher(session: &Session, key: String) -> Result<Publisher<'static>> {
+    session
+        .declare_publisher(key.clone())
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot declare a publisher on {key}: {e}"))
+}
+
+/// Publishes one message.
+pub async fn put<M: Message>(p: &Publisher<'_>, msg: &M) -> Result<()> {
+    p.put(msg.to_json())
+        .await
+        .map_err(|e| anyhow::anyhow!("put on {}: {e}", p.key_expr()))
+}
+
+/// Decodes a sample's payload as message `M` (JSON, schema, values checked).
+pub fn decode<M: Message>(sample: &Sample) -> Result<M, MessageError> {
+    M::from_json(&sample.payload().to_bytes())
+}
+
+/// Declares this process's liveliness token.
+pub async fn announce(
+    session: &Session,
+    keys: &Keys,
+    role: Role,
+) -> Result<zenoh::liveliness::LivelinessToken> {
+    session
+        .liveliness()
+        .declare_token(keys.alive(role))
+        .await
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "cannot declare the liveliness token of {}: {e}",
+                role.name()
+            )
+        })
+}
+
+/// A peer appeared or vanished, from a liveliness sample.
+pub fn peer_event(keys: &Keys, sample: &Sample) -> Option<(Role, bool)> {
+    let role = keys.role_of(sample.key_expr().as_str())?;
+    Some((role, sample.kind() == SampleKind::Put))
+}
+
+/// Initialises logging from `RUST_LOG` (default: errors only).
+pub fn init_log() {
+    zenoh::init_log_from_env_or("error");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_config_is_peer_without_scouting_and_with_a_short_lease() {
+        let c = NetConfig {
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            ..NetConfig::default()
+        };
+        let z = c.zenoh_config().unwrap();
+        let json = format!("{z}");
+        assert!(json.contains("\"peer\""), "{json}");
+        assert!(c.keys().unwrap().state().starts_with("cdpr/default/"));
+        let bad = NetConfig {
+            lease_ms: 10,
+            ..NetConfig::default()
+        };
+        assert!(bad.zenoh_config().is_err());
+    }
+}

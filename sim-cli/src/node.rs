@@ -1,0 +1,260 @@
+//! `cdpr-sim node`: the simulator as a Zenoh process. It publishes what motion capture would
+//! (the state snapshot, with the scenario's noise, dropout and latency) every control period,
+//! moves each base with the velocity its agent applies, takes extra obstacles from the network,
+//! and writes the same summary as an in-process run.
+//!
+//! Clocks: `realtime` steps once per control period of wall time (a base whose agent went quiet
+//! for 100 ms is stopped by its motor watchdog); `lockstep` publishes a state, waits until all
+//! four agents have applied a velocity for it (a time-out counts as a fault and the missing base
+//! gets zero), then steps: as fast as the machine allows, and deterministic.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use cdpr_net::NetConfig;
+use cdpr_proto::NUM_BASES;
+use cdpr_proto::keys::Role;
+use cdpr_proto::msg::{AppliedVelocity, Message, ObstacleState};
+use cdpr_proto::scenario::Scenario;
+use cdpr_sim::World;
+use cdpr_sim::mocap::Mocap;
+use cdpr_sim::obstacle::Obstacle;
+use cdpr_sim::run::Recorder;
+use glam::DVec2;
+use serde::Serialize;
+
+/// Options of the node.
+pub struct NodeOptions {
+    /// Scenario file.
+    pub scenario: PathBuf,
+    /// Network settings.
+    pub net: NetConfig,
+    /// Lockstep instead of real time.
+    pub lockstep: bool,
+    /// How long to wait in lockstep for the agents, s.
+    pub lockstep_timeout_s: f64,
+    /// Write the summary here.
+    pub summary: Option<PathBuf>,
+    /// Write the trace here (JSON array).
+    pub trace: Option<PathBuf>,
+    /// Write one JSON line per period: wall time, sim time, applied velocities, latencies.
+    pub events: Option<PathBuf>,
+    /// Name of the controller, for the summary.
+    pub controller: String,
+    /// Wait at most this long for the other five processes before starting, s.
+    pub startup_timeout_s: f64,
+}
+
+#[derive(Serialize)]
+struct Event {
+    wall_s: f64,
+    t_s: f64,
+    seq: u64,
+    applied: [[f64; 2]; NUM_BASES],
+    fresh: [bool; NUM_BASES],
+}
+
+/// Latency samples, us.
+#[derive(Default, Serialize)]
+pub struct Latency {
+    /// From publishing a state to an agent applying the command computed from it.
+    pub e2e_us: Vec<f64>,
+    /// The same minus the coordinator's compute time for that cycle.
+    pub transport_us: Vec<f64>,
+}
+
+/// Runs the node until the scenario's duration is simulated (or Ctrl-C).
+pub async fn run(opts: NodeOptions) -> Result<()> {
+    let scenario = Scenario::from_file(&opts.scenario)?;
+    let keys = opts.net.keys()?;
+    let session = opts.net.open().await?;
+    let _token = cdpr_net::announce(&session, &keys, Role::Sim).await?;
+    let state_pub = cdpr_net::publisher(&session, keys.state()).await?;
+    let applied_sub = session
+        .declare_subscriber(format!("{}/base/*/applied", keys.prefix()))
+        .await
+        .map_err(anyhow::Error::msg)?;
+    let obstacle_sub = session
+        .declare_subscriber(keys.obstacles())
+        .await
+        .map_err(anyhow::Error::msg)?;
+    let alive_sub = session
+        .liveliness()
+        .declare_subscriber(keys.alive_all())
+        .history(true)
+        .await
+        .map_err(anyhow::Error::msg)?;
+
+    let period = scenario.params.sim.control_period_s;
+    let mut world = World::from_scenario(&scenario)?;
+    let mut mocap = Mocap::new(&scenario.mocap, period, scenario.seed);
+    let mut rec = Recorder::new(scenario.path(), opts.trace.is_some());
+    let periods = (scenario.duration_s / period).round() as u64;
+
+    // Wait for everyone: the agents hold still until they see the state anyway, but the run's
+    // clock should not start before the coordinator is there.
+    let mut alive: std::collections::BTreeSet<Role> = Default::default();
+    let start_wait = Instant::now();
+    while Role::all().iter().any(|r| !alive.contains(r)) {
+        let left =
+            Duration::from_secs_f64(opts.startup_timeout_s).saturating_sub(start_wait.elapsed());
+        if left.is_zero() {
+            let missing: Vec<String> = Role::all()
+                .into_iter()
+                .filter(|r| !alive.contains(r))
+                .map(|r| r.name())
+                .collect();
+            anyhow::bail!(
+                "peers missing after {} s: {}",
+                opts.startup_timeout_s,
+                missing.join(", ")
+            );
+        }
+        if let Ok(Ok(s)) = tokio::time::timeout(left, alive_sub.recv_async()).await
+            && let Some((role, up)) = cdpr_net::peer_event(&keys, &s)
+        {
+            if up {
+                alive.insert(role);
+            } else {
+                alive.remove(&role);
+            }
+        }
+    }
+
+    let mut events = match &opts.events {
+        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p)?)),
+        None => None,
+    };
+    let mut latency = Latency::default();
+    let mut publish_wall: HashMap<u64, f64> = HashMap::new();
+    let mut applied = [DVec2::ZERO; NUM_BASES];
+    let mut applied_at = [f64::NEG_INFINITY; NUM_BASES];
+    let mut lockstep_faults = 0u64;
+    let wall0 = Instant::now();
+    let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
+    let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    let mut stop = false;
+
+    for k in 0..periods {
+        let truth = world.snapshot();
+        let measured = mocap.observe(&truth);
+        let seq = measured.seq;
+        let now = cdpr_net::now_s();
+        publish_wall.insert(seq, now);
+        publish_wall.retain(|s, _| *s + 100 > seq);
+        cdpr_net::put(&state_pub, &measured).await?;
+
+        // Collect applied velocities until the period ends (real time) or all four answered
+        // this state (lockstep).
+        let deadline = if opts.lockstep {
+            Instant::now() + Duration::from_secs_f64(opts.lockstep_timeout_s)
+        } else {
+            wall0 + Duration::from_secs_f64((k + 1) as f64 * period)
+        };
+        let mut answered = [false; NUM_BASES];
+        loop {
+            if opts.lockstep && answered.iter().all(|a| *a) {
+                break;
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            tokio::select! {
+                r = tokio::time::timeout(left, applied_sub.recv_async()) => {
+                    let Ok(Ok(s)) = r else { continue };
+                    let Ok(a) = AppliedVelocity::from_json(&s.payload().to_bytes()) else { continue };
+                    let i = (a.base_id - 1) as usize;
+                    applied[i] = a.v_mps;
+                    applied_at[i] = cdpr_net::now_s();
+                    answered[i] |= a.state_seq == seq;
+                    if a.cmd_seq > 0 && let Some(t0) = publish_wall.get(&a.state_seq) {
+                        let e2e = (a.t_apply_s - t0) * 1e6;
+                        if e2e.is_finite() && e2e > 0.0 {
+                            latency.e2e_us.push(e2e);
+                            latency.transport_us.push(e2e - a.compute_us);
+                        }
+                    }
+                }
+                s = obstacle_sub.recv_async() => {
+                    if let Ok(s) = s && let Ok(o) = serde_json::from_slice::<ObstacleState>(&s.payload().to_bytes()) {
+                        if o.p.is_finite() && o.diameter_m > 0.0 && o.height_m > 0.0 && o.diameter_m.is_finite() && o.height_m.is_finite() {
+                            world.upsert_obstacle(Obstacle::placed(o.id, o.p, o.diameter_m, o.height_m));
+                        } else {
+                            eprintln!("warning: refused obstacle {o:?}");
+                        }
+                    }
+                }
+                _ = sigint.recv() => { stop = true; break; }
+                _ = sigterm.recv() => { stop = true; break; }
+            }
+        }
+        if stop {
+            break;
+        }
+        if opts.lockstep && !answered.iter().all(|a| *a) {
+            lockstep_faults += 1;
+            for i in 0..NUM_BASES {
+                if !answered[i] {
+                    applied[i] = DVec2::ZERO;
+                }
+            }
+        }
+        // Motor watchdog in real time: a base whose agent went quiet stops.
+        let wall = cdpr_net::now_s();
+        let fresh: [bool; NUM_BASES] = std::array::from_fn(|i| wall - applied_at[i] < 0.1);
+        let cmds: [DVec2; NUM_BASES] = std::array::from_fn(|i| {
+            if opts.lockstep || fresh[i] {
+                applied[i]
+            } else {
+                DVec2::ZERO
+            }
+        });
+        let rep = world.step(&cmds)?;
+        rec.record(&world, &rep, scenario.path().point_at(0.0));
+        if let Some(w) = &mut events {
+            use std::io::Write;
+            let e = Event {
+                wall_s: wall,
+                t_s: world.time_s(),
+                seq,
+                applied: cmds.map(|v| [v.x, v.y]),
+                fresh,
+            };
+            writeln!(w, "{}", serde_json::to_string(&e)?)?;
+        }
+        if (k + 1) % (1.0 / period).round() as u64 == 0 {
+            eprint!(
+                "\r[{} distributed] {:>5.1} / {:.1} s, {:.1} s wall, lockstep faults {}   ",
+                scenario.name,
+                world.time_s(),
+                scenario.duration_s,
+                wall0.elapsed().as_secs_f64(),
+                lockstep_faults
+            );
+        }
+    }
+    eprintln!();
+    let mut summary = rec.summary(&world, &scenario.name, "distributed", &opts.controller);
+    summary.ttc_infeasible_periods = 0;
+    let json = serde_json::to_string_pretty(&summary)?;
+    if let Some(p) = &opts.summary {
+        std::fs::write(p, &json)?;
+    }
+    if let Some(p) = &opts.trace {
+        std::fs::write(p, serde_json::to_string(rec.trace().unwrap_or(&[]))?)?;
+    }
+    let lat_path = opts
+        .summary
+        .as_ref()
+        .map(|p| p.with_extension("latency.json"));
+    if let Some(p) = lat_path {
+        std::fs::write(p, serde_json::to_string(&latency)?)?;
+    }
+    println!("{json}");
+    drop(_token);
+    session.close().await.map_err(anyhow::Error::msg)?;
+    Ok(())
+}
