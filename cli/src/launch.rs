@@ -77,19 +77,29 @@ pub fn free_ports(n: usize) -> Result<Vec<u16>> {
         .collect()
 }
 
-/// The path of a sibling binary of this executable.
+/// The path of one of the project's binaries: in `$CDPR_BIN_DIR` if set, else next to this
+/// executable (or one folder up, for test executables in `target/*/deps`).
 pub fn sibling(name: &str) -> Result<PathBuf> {
     let exe = std::env::current_exe()?;
     let dir = exe.parent().context("no directory for the executable")?;
-    let p = dir.join(name);
-    if !p.exists() {
-        bail!(
-            "{} not found next to {}: build the whole workspace (cargo build --release --workspace)",
-            name,
-            exe.display()
-        );
+    let mut places: Vec<PathBuf> = Vec::new();
+    if let Some(d) = std::env::var_os("CDPR_BIN_DIR") {
+        places.push(PathBuf::from(d));
     }
-    Ok(p)
+    places.push(dir.to_path_buf());
+    if let Some(up) = dir.parent() {
+        places.push(up.to_path_buf());
+    }
+    places
+        .iter()
+        .map(|d| d.join(name))
+        .find(|p| p.exists())
+        .with_context(|| {
+            format!(
+                "{name} not found next to {}: build the whole workspace (cargo build --release --workspace)",
+                exe.display()
+            )
+        })
 }
 
 impl Fleet {

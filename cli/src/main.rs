@@ -4,8 +4,7 @@
 //!   [--plot OUT.svg]`: the closed loop sim + coordinator in one process.
 //! - `cdpr bench`: speed figures as one JSON object.
 
-mod launch;
-mod plot;
+use cdpr::{launch, plot};
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -130,6 +130,7 @@ fn nice_step(span: f64) -> f64 {
 }
 
 /// Renders the run as an SVG document.
+#[must_use]
 pub fn render(scenario: &Scenario, summary: &Summary, trace: &[TracePoint]) -> String {
     let mut svg = String::new();
     let _ = writeln!(

@@ -180,6 +180,9 @@ async fn main() -> Result<()> {
                     core.on_state(now(last_state));
                     if lockstep {
                         pending = Some((st.seq, st.t_s, tokio::time::Instant::now()));
+                        // The command for this state may have overtaken it (it comes from
+                        // another process).
+                        tick_now = core.command().is_some_and(|c| c.state_seq >= st.seq);
                     }
                 }
             }
