@@ -51,6 +51,11 @@ pub struct Fleet {
     pub procs: Vec<Proc>,
     /// Where the sim writes its summary and trace.
     pub dir: PathBuf,
+    /// The key prefix of this run.
+    pub prefix: String,
+    /// The sim's listening endpoint (a client that connects there sees the state and can add
+    /// obstacles).
+    pub sim_endpoint: String,
 }
 
 /// Options of a distributed run.
@@ -131,6 +136,8 @@ impl Fleet {
         let mut fleet = Fleet {
             procs: Vec::new(),
             dir: dir.clone(),
+            prefix: prefix.clone(),
+            sim_endpoint: endpoint(ports[5]),
         };
         let agent = sibling("cdpr-base-agent")?;
         for id in 1..=4u8 {

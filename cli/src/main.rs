@@ -220,6 +220,10 @@ fn run_distributed(
         controller,
         trace: plot.is_some() || trace_path.is_some(),
     })?;
+    eprintln!(
+        "distributed run: 6 processes, key prefix {}, sim listening on {}",
+        fleet.prefix, fleet.sim_endpoint
+    );
     let status = fleet.wait_for_sim()?;
     fleet.shutdown();
     if !status.success() {

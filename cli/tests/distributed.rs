@@ -78,6 +78,7 @@ fn lockstep_runs_equal_in_process_runs_and_avoid_the_papers_obstacles() {
             .zip(local_trace)
             .map(|(a, b)| (a.mp - b.mp).length())
             .fold(0.0, f64::max);
+        eprintln!("{name}: lockstep vs in-process, largest MP difference {worst:e} m");
         assert!(worst < 0.01, "{name}: MP tracks differ by {worst} m");
     }
 }
@@ -157,11 +158,193 @@ fn killing_a_base_agent_stops_every_base() {
     // Bound: 150 ms detection plus braking from the tracking speed (< 0.2 m/s at 1 m/s^2: 0.2 s),
     // plus one period of the sim's log.
     let t = stop_time_after_killing("base-3");
+    eprintln!("killed base-3: every base at rest {:.0} ms later", t * 1e3);
     assert!(t < 0.15 + 0.2 + 0.02, "stopped {t} s after the kill");
 }
 
 #[test]
 fn killing_the_coordinator_stops_every_base() {
     let t = stop_time_after_killing("coordinator");
+    eprintln!(
+        "killed the coordinator: every base at rest {:.0} ms later",
+        t * 1e3
+    );
     assert!(t < 0.15 + 0.2 + 0.02, "stopped {t} s after the kill");
+}
+
+#[test]
+fn a_real_time_run_moves_the_platform_along_its_path() {
+    let dir = std::env::temp_dir().join(format!("cdpr-rt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let scenario = dir.join("short.toml");
+    let text = std::fs::read_to_string(root().join("scenarios/straight.toml"))
+        .unwrap()
+        .replace("duration_s = 60.0", "duration_s = 6.0");
+    std::fs::write(&scenario, text).unwrap();
+    let s = dir.join("s.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_cdpr"))
+        .current_dir(root())
+        .arg("run")
+        .arg(&scenario)
+        .args([
+            "--distributed",
+            "--clock",
+            "realtime",
+            "--controller",
+            "ttc",
+            "--summary",
+        ])
+        .arg(&s)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&s).unwrap()).unwrap();
+    assert_eq!(summary.mode, "distributed");
+    assert_eq!(summary.periods, 300);
+    assert_eq!(summary.total_collisions(), 0);
+    // 6 s at 0.06 m/s: the MP is 0.36 m along, minus the tracking lag; still on the path.
+    assert!(summary.final_error_m < 3.0 - 0.25, "{summary:#?}");
+    assert!(summary.max_cross_track_m < 0.02, "{summary:#?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Sim and four agents, with this test playing the coordinator: it declares the coordinator's
+/// liveliness token and sends each base garbage, NaN, out-of-range, stale and replayed commands.
+/// No base may move.
+#[test]
+fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
+    bin_dir();
+    let path = root().join("scenarios/straight.toml");
+    let ports = cdpr::launch::free_ports(6).unwrap();
+    let ep = |p: u16| format!("tcp/127.0.0.1:{p}");
+    let prefix = format!("cdpr/garbage-{}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("cdpr-garbage-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut fleet = Fleet {
+        procs: Vec::new(),
+        dir: dir.clone(),
+        prefix: prefix.clone(),
+        sim_endpoint: ep(ports[5]),
+    };
+    let net = |k: usize| {
+        let mut a = vec![
+            "--prefix".to_string(),
+            prefix.clone(),
+            "--listen".into(),
+            ep(ports[k]),
+        ];
+        for (j, p) in ports.iter().enumerate() {
+            if j != k {
+                a.extend(["--connect".to_string(), ep(*p)]);
+            }
+        }
+        a
+    };
+    for id in 1..=4 {
+        let child = Command::new(cdpr::launch::sibling("cdpr-base-agent").unwrap())
+            .args(["--id", &id.to_string()])
+            .args(net(id - 1))
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        fleet.procs.push(cdpr::launch::Proc {
+            name: format!("base-{id}"),
+            child,
+        });
+    }
+    let child = Command::new(cdpr::launch::sibling("cdpr-sim").unwrap())
+        .arg("node")
+        .arg(&path)
+        .arg("--events")
+        .arg(dir.join("events.jsonl"))
+        .args(net(5))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    fleet.procs.push(cdpr::launch::Proc {
+        name: "sim".into(),
+        child,
+    });
+
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let net = cdpr_net::NetConfig {
+            prefix: prefix.clone(),
+            listen: vec![ep(ports[4])],
+            connect: ports[..4].iter().chain(&ports[5..]).map(|p| ep(*p)).collect(),
+            ..cdpr_net::NetConfig::default()
+        };
+        let keys = net.keys().unwrap();
+        let session = net.open().await.unwrap();
+        let _token = cdpr_net::announce(&session, &keys, cdpr_proto::keys::Role::Coordinator).await.unwrap();
+        let start = Instant::now();
+        let mut seq = 1_000u64;
+        while start.elapsed() < Duration::from_secs(8) {
+            let now = cdpr_net::now_s();
+            for id in 1..=4u8 {
+                let key = keys.command(id);
+                let good = |seq: u64, v: [f64; 2], stamp: f64| {
+                    serde_json::json!({"schema": 1, "base_id": id, "seq": seq, "stamp_s": stamp,
+                        "valid_until_s": stamp + 0.04, "v_mps": v, "state_seq": 0, "compute_us": 0.0})
+                    .to_string()
+                };
+                let payloads = [
+                    "\u{0}\u{1}not json".to_string(),
+                    r#"{"schema": 1, "base_id": 1}"#.to_string(),
+                    good(seq, [f64::NAN, 0.0], now).replace("NaN", "null"),
+                    good(seq + 1, [0.5, 0.0], now),          // too fast
+                    good(seq + 2, [0.1, 0.0], now - 10.0),   // stale
+                    good(seq + 3, [0.1, 0.0], now).replace("\"schema\":1", "\"schema\":9"),
+                    good(seq + 4, [0.0, 0.0], now),          // valid: stand still
+                    good(seq - 5, [0.1, 0.0], now),          // replayed: older than the last
+                ];
+                for p in payloads {
+                    session.put(key.clone(), p).await.unwrap();
+                }
+            }
+            seq += 10;
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        session.close().await.unwrap();
+    });
+    let ev = events(&dir);
+    assert!(ev.len() > 100, "the sim ran: {} periods", ev.len());
+    assert!(ev.iter().all(|e| !moving(e)), "a base moved on garbage");
+    drop(fleet);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_python_client_reads_the_state_and_adds_an_obstacle() {
+    let have_zenoh = Command::new("python3")
+        .args(["-c", "import zenoh"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !have_zenoh {
+        eprintln!("SKIPPED: Zenoh's Python API is not installed (pip install eclipse-zenoh)");
+        return;
+    }
+    let fleet = moving_fleet();
+    let out = Command::new("python3")
+        .arg(root().join("examples/python_client.py"))
+        .args(["--connect", &fleet.sim_endpoint, "--prefix", &fleet.prefix])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["obstacle_seen"], true);
 }
