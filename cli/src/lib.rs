@@ -3,4 +3,5 @@
 #![warn(missing_docs)]
 
 pub mod launch;
+pub mod netbench;
 pub mod plot;

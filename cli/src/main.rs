@@ -101,6 +101,19 @@ enum Command {
         /// Scenario whose control periods are timed.
         #[arg(long, default_value = "scenarios/curve.toml")]
         scenario: PathBuf,
+        /// Seconds of real-time distributed run for the latency figures (0: skip them).
+        #[arg(long, default_value_t = 20.0)]
+        network_s: f64,
+    },
+    /// The far side of the Zenoh ping-pong reference (used by `cdpr bench`).
+    #[command(hide = true)]
+    ZenohPong {
+        #[arg(long)]
+        prefix: String,
+        #[arg(long)]
+        listen: Vec<String>,
+        #[arg(long)]
+        connect: Vec<String>,
     },
 }
 
@@ -171,7 +184,15 @@ fn main() -> Result<()> {
             Some(&plot),
             None,
         ),
-        Command::Bench { scenario } => bench(&Scenario::from_file(&scenario)?),
+        Command::Bench {
+            scenario,
+            network_s,
+        } => bench(&scenario, network_s),
+        Command::ZenohPong {
+            prefix,
+            listen,
+            connect,
+        } => cdpr::netbench::pong(&prefix, listen, connect),
     }
 }
 
@@ -315,9 +336,18 @@ struct Bench {
     coordinator_cycle_us: Percentiles,
     ttc_sqp_iterations_mean: f64,
     sim_control_periods_per_s: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    e2e_latency_us: Option<Percentiles>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    transport_overhead_us: Option<Percentiles>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    zenoh_pingpong_us: Option<Percentiles>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    zenoh_pingpong_bytes: Option<usize>,
 }
 
-fn bench(scenario: &Scenario) -> Result<()> {
+fn bench(scenario_path: &Path, network_s: f64) -> Result<()> {
+    let scenario = &Scenario::from_file(scenario_path)?;
     let run = run_in_process(scenario, ControllerKind::Apf, false, false)?;
     if run.cycles.is_empty() {
         bail!("the scenario has no control period");
@@ -334,7 +364,37 @@ fn bench(scenario: &Scenario) -> Result<()> {
         coordinator_cycle_us: percentiles(run.cycles.iter().map(|c| c.cycle_us).collect()),
         ttc_sqp_iterations_mean: iters,
         sim_control_periods_per_s: cdpr_sim::bench::run(100_000).control_periods_per_s,
+        e2e_latency_us: None,
+        transport_overhead_us: None,
+        zenoh_pingpong_us: None,
+        zenoh_pingpong_bytes: None,
     };
+    let mut out = out;
+    if network_s > 0.0 {
+        eprintln!(
+            "bench: {network_s} s of the distributed loop in real time, then a Zenoh ping-pong"
+        );
+        let lat = cdpr::netbench::distributed_latency(scenario_path, network_s)?;
+        if lat.e2e_us.is_empty() {
+            bail!("the distributed run recorded no latency sample");
+        }
+        out.e2e_latency_us = Some(percentiles(lat.e2e_us));
+        out.transport_overhead_us = Some(percentiles(lat.transport_us));
+        // The size of a base command on the wire, the message of the last hop.
+        let bytes = cdpr_proto::msg::Message::to_json(&cdpr_proto::msg::BaseCommand {
+            schema: cdpr_proto::msg::SCHEMA_VERSION,
+            base_id: 1,
+            seq: 123_456,
+            stamp_s: 1_765_681_234.521_234,
+            valid_until_s: 1_765_681_234.561_234,
+            v_mps: glam::DVec2::new(0.061_234_567_8, -0.012_345_678_9),
+            state_seq: 123_456,
+            compute_us: 205.123,
+        })
+        .len();
+        out.zenoh_pingpong_us = Some(percentiles(cdpr::netbench::pingpong(bytes, 2000)?));
+        out.zenoh_pingpong_bytes = Some(bytes);
+    }
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
 }

@@ -47,7 +47,7 @@ struct Cli {
     validity_periods: f64,
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::main(flavor = "multi_thread", worker_threads = 1)]
 async fn main() -> Result<()> {
     cdpr_net::init_log();
     let cli = Cli::parse();

@@ -231,6 +231,8 @@ pub struct AppliedVelocity {
     pub state_seq: u64,
     /// Sequence number of the command applied (0: none, the agent is holding or stopping).
     pub cmd_seq: u64,
+    /// Sequence number of the state snapshot that command was computed from (0: none).
+    pub cmd_state_seq: u64,
     /// Velocity sent to the motors, m/s, F_I.
     pub v_mps: DVec2,
     /// Coordinator compute time of the applied command, us (copied from it).

@@ -132,6 +132,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     let mut applied = [DVec2::ZERO; NUM_BASES];
     let mut applied_at = [f64::NEG_INFINITY; NUM_BASES];
     let mut lockstep_faults = 0u64;
+    let mut last_cmd_seq = [0u64; NUM_BASES];
     let wall0 = Instant::now();
     let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
@@ -170,7 +171,11 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                     applied[i] = a.v_mps;
                     applied_at[i] = cdpr_net::now_s();
                     answered[i] |= a.state_seq == seq;
-                    if a.cmd_seq > 0 && let Some(t0) = publish_wall.get(&a.state_seq) {
+                    // Latency of each command's first application only (later periods may
+                    // re-apply it while waiting for the next).
+                    let first = a.cmd_seq > last_cmd_seq[i];
+                    last_cmd_seq[i] = last_cmd_seq[i].max(a.cmd_seq);
+                    if first && let Some(t0) = publish_wall.get(&a.cmd_state_seq) {
                         let e2e = (a.t_apply_s - t0) * 1e6;
                         if e2e.is_finite() && e2e > 0.0 {
                             latency.e2e_us.push(e2e);

@@ -78,12 +78,13 @@ struct SimMotors {
 }
 
 impl SimMotors {
-    async fn send(&self, v: DVec2, state_seq: u64, cmd_seq: u64, compute_us: f64) -> Result<()> {
+    async fn send(&self, v: DVec2, state_seq: u64, cmd: (u64, u64), compute_us: f64) -> Result<()> {
         let msg = AppliedVelocity {
             schema: SCHEMA_VERSION,
             base_id: self.base_id,
             state_seq,
-            cmd_seq,
+            cmd_seq: cmd.0,
+            cmd_state_seq: cmd.1,
             v_mps: v,
             compute_us,
             t_apply_s: cdpr_net::now_s(),
@@ -92,7 +93,7 @@ impl SimMotors {
     }
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::main(flavor = "multi_thread", worker_threads = 1)]
 async fn main() -> Result<()> {
     cdpr_net::init_log();
     let cli = Cli::parse();
@@ -151,6 +152,7 @@ async fn main() -> Result<()> {
     let mut pending: Option<(u64, f64, tokio::time::Instant)> = None;
     let mut last_state: (u64, f64) = (0, 0.0);
     let mut ticks: u64 = 0;
+    let mut last_tick = tokio::time::Instant::now();
     let lockstep = cli.clock == Clock::Lockstep;
     let now = |last_state: (u64, f64)| {
         if lockstep {
@@ -165,8 +167,12 @@ async fn main() -> Result<()> {
             s = cmd_sub.recv_async() => {
                 let Ok(s) = s else { break };
                 let t = now(last_state);
-                if let Err(e) = core.on_command_bytes(&s.payload().to_bytes(), t) {
-                    tracing_warn(&format!("base {}: {e}", cli.id));
+                match core.on_command_bytes(&s.payload().to_bytes(), t) {
+                    Err(e) => tracing_warn(&format!("base {}: {e}", cli.id)),
+                    // In real time a valid command is applied at once (the timer below is only
+                    // the watchdog); in lockstep when it answers the pending state.
+                    Ok(()) if !lockstep => tick_now = true,
+                    Ok(()) => {}
                 }
                 if let (Some((seq, _, _)), Some(c)) = (pending, core.command())
                     && c.state_seq >= seq {
@@ -200,7 +206,8 @@ async fn main() -> Result<()> {
                         tick_now = true;
                     }
                 } else {
-                    tick_now = true;
+                    // Watchdog tick: only if no command made the agent tick for a period.
+                    tick_now = last_tick.elapsed().as_secs_f64() >= 0.9 * cli.period_s;
                 }
             }
             _ = sigint.recv() => { core.shutdown(); }
@@ -211,10 +218,21 @@ async fn main() -> Result<()> {
         }
         let state_seq = pending.take().map_or(last_state.0, |p| p.0);
         let t = now(last_state);
-        let v = core.tick(t, cli.period_s);
-        let (cmd_seq, compute_us) = core.command().map_or((0, 0.0), |c| (c.seq, c.compute_us));
+        let dt = if lockstep {
+            cli.period_s
+        } else {
+            last_tick.elapsed().as_secs_f64().min(2.0 * cli.period_s)
+        };
+        last_tick = tokio::time::Instant::now();
+        let v = core.tick(t, dt);
+        let (cmd_seq, cmd_state_seq, compute_us) = core
+            .command()
+            .map_or((0, 0, 0.0), |c| (c.seq, c.state_seq, c.compute_us));
         match &sim_motors {
-            Some(m) => m.send(v, state_seq, cmd_seq, compute_us).await?,
+            Some(m) => {
+                m.send(v, state_seq, (cmd_seq, cmd_state_seq), compute_us)
+                    .await?
+            }
             None => dry.apply(v, state_seq, cmd_seq, compute_us)?,
         }
         ticks += 1;
@@ -231,7 +249,7 @@ async fn main() -> Result<()> {
             while core.mode() != AgentMode::Stopped {
                 let v = core.tick(t, cli.period_s);
                 if let Some(m) = &sim_motors {
-                    m.send(v, state_seq, 0, 0.0).await?;
+                    m.send(v, state_seq, (0, 0), 0.0).await?;
                 }
             }
             break;
