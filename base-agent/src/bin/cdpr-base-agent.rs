@@ -38,9 +38,9 @@ enum Clock {
     about = "Onboard agent of one mobile base"
 )]
 struct Cli {
-    /// Base id, 1..=4.
+    /// Base id, 1..=4 (or `id` in the configuration file).
     #[arg(long)]
-    id: u8,
+    id: Option<u8>,
     /// Robot configuration file (TOML: [net] and [agent] tables); flags override it.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -68,6 +68,7 @@ struct Cli {
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 struct RobotFile {
+    id: Option<u8>,
     net: NetConfig,
     agent: AgentConfig,
 }
@@ -96,10 +97,7 @@ impl SimMotors {
 #[tokio::main(flavor = "multi_thread", worker_threads = 1)]
 async fn main() -> Result<()> {
     cdpr_net::init_log();
-    let cli = Cli::parse();
-    if !(1..=4).contains(&cli.id) {
-        bail!("--id must be 1..=4, got {}", cli.id);
-    }
+    let mut cli = Cli::parse();
     let file: RobotFile = match &cli.config {
         Some(p) => toml::from_str(
             &std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
@@ -107,6 +105,15 @@ async fn main() -> Result<()> {
         .with_context(|| format!("{}", p.display()))?,
         None => RobotFile::default(),
     };
+    let id = cli
+        .id
+        .or(file.id)
+        .context("no base id: give --id or `id` in the configuration")?;
+    if !(1..=4).contains(&id) {
+        bail!("base id must be 1..=4, got {id}");
+    }
+    cli.id = Some(id);
+    let cli_id = id;
     let mut net = file.net.with_env()?;
     if let Some(p) = cli.prefix {
         net.prefix = p;
@@ -119,9 +126,9 @@ async fn main() -> Result<()> {
     }
     let keys = net.keys()?;
     let session = net.open().await?;
-    let _token = cdpr_net::announce(&session, &keys, Role::Base(cli.id)).await?;
+    let _token = cdpr_net::announce(&session, &keys, Role::Base(cli_id)).await?;
     let cmd_sub = session
-        .declare_subscriber(keys.command(cli.id))
+        .declare_subscriber(keys.command(cli_id))
         .await
         .map_err(anyhow::Error::msg)?;
     let state_sub = session
@@ -134,16 +141,16 @@ async fn main() -> Result<()> {
         .history(true)
         .await
         .map_err(anyhow::Error::msg)?;
-    let status_pub = cdpr_net::publisher(&session, keys.status(cli.id)).await?;
+    let status_pub = cdpr_net::publisher(&session, keys.status(cli_id)).await?;
     let sim_motors = match cli.motors {
         MotorsKind::Sim => Some(SimMotors {
-            publisher: cdpr_net::publisher(&session, keys.applied(cli.id)).await?,
-            base_id: cli.id,
+            publisher: cdpr_net::publisher(&session, keys.applied(cli_id)).await?,
+            base_id: cli_id,
         }),
         MotorsKind::DryRun => None,
     };
     let mut dry = DryRun::default();
-    let mut core = AgentCore::new(cli.id, file.agent.clone(), Role::all());
+    let mut core = AgentCore::new(cli_id, file.agent.clone(), Role::all());
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(cli.period_s));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
@@ -168,7 +175,7 @@ async fn main() -> Result<()> {
                 let Ok(s) = s else { break };
                 let t = now(last_state);
                 match core.on_command_bytes(&s.payload().to_bytes(), t) {
-                    Err(e) => tracing_warn(&format!("base {}: {e}", cli.id)),
+                    Err(e) => tracing_warn(&format!("base {}: {e}", cli_id)),
                     // In real time a valid command is applied at once (the timer below is only
                     // the watchdog); in lockstep when it answers the pending state.
                     Ok(()) if !lockstep => tick_now = true,
@@ -262,4 +269,18 @@ async fn main() -> Result<()> {
 
 fn tracing_warn(msg: &str) {
     eprintln!("warning: {msg}");
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_example_robot_configuration_parses() {
+        let text = include_str!("../../../config/robot.example.toml");
+        let f: super::RobotFile = toml::from_str(text).unwrap();
+        assert_eq!(f.id, Some(1));
+        assert_eq!(f.net.mode, cdpr_net::Mode::Client);
+        assert_eq!(f.net.prefix, "cdpr/lab-a");
+        f.net.zenoh_config().unwrap();
+        assert!(toml::from_str::<super::RobotFile>("[net]\nmdoe = \"peer\"\n").is_err());
+    }
 }
