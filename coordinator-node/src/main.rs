@@ -30,15 +30,8 @@ struct Cli {
     /// `ttc` or `apf`.
     #[arg(long, default_value = "apf")]
     controller: String,
-    /// Key prefix.
-    #[arg(long)]
-    prefix: Option<String>,
-    /// Endpoint to listen on (repeatable).
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Endpoint to connect to (repeatable).
-    #[arg(long)]
-    connect: Vec<String>,
+    #[command(flatten)]
+    net: cdpr_net::NetArgs,
     /// `realtime` (commands stamped with the wall clock) or `lockstep` (with the state's time).
     #[arg(long, default_value = "realtime")]
     clock: String,
@@ -56,35 +49,14 @@ async fn main() -> Result<()> {
         "apf" => ControllerKind::Apf,
         other => bail!("--controller {other:?}: expected ttc or apf"),
     };
-    let lockstep = match cli.clock.as_str() {
-        "realtime" => false,
-        "lockstep" => true,
-        other => bail!("--clock {other:?}: expected realtime or lockstep"),
-    };
+    let lockstep = cdpr_net::parse_lockstep(&cli.clock)?;
     let scenario = Scenario::from_file(&cli.scenario)?;
-    let mut net = NetConfig::default().with_env()?;
-    if let Some(p) = cli.prefix {
-        net.prefix = p;
-    }
-    if !cli.listen.is_empty() {
-        net.listen = cli.listen;
-    }
-    if !cli.connect.is_empty() {
-        net.connect = cli.connect;
-    }
+    let net = cli.net.apply(NetConfig::default())?;
     let keys = net.keys()?;
     let session = net.open().await?;
     let _token = cdpr_net::announce(&session, &keys, Role::Coordinator).await?;
-    let state_sub = session
-        .declare_subscriber(keys.state())
-        .await
-        .map_err(anyhow::Error::msg)?;
-    let alive_sub = session
-        .liveliness()
-        .declare_subscriber(keys.alive_all())
-        .history(true)
-        .await
-        .map_err(anyhow::Error::msg)?;
+    let state_sub = cdpr_net::subscribe(&session, keys.state()).await?;
+    let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
     let mut cmd_pubs = Vec::new();
     for id in 1..=NUM_BASES as u8 {
         cmd_pubs.push(cdpr_net::publisher(&session, keys.command(id)).await?);

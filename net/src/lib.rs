@@ -222,6 +222,71 @@ pub fn peer_event(keys: &Keys, sample: &Sample) -> Option<(Role, bool)> {
     Some((role, sample.kind() == SampleKind::Put))
 }
 
+/// The network flags every node takes; they override the configuration file and the
+/// environment.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct NetArgs {
+    /// Key prefix.
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Endpoint to listen on (repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Endpoint to connect to (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+}
+
+impl NetArgs {
+    /// `base` with the `CDPR_*` environment, then these flags, applied.
+    pub fn apply(self, base: NetConfig) -> Result<NetConfig> {
+        let mut net = base.with_env()?;
+        if let Some(p) = self.prefix {
+            net.prefix = p;
+        }
+        if !self.listen.is_empty() {
+            net.listen = self.listen;
+        }
+        if !self.connect.is_empty() {
+            net.connect = self.connect;
+        }
+        Ok(net)
+    }
+}
+
+/// A subscriber with the default (FIFO) handler.
+pub async fn subscribe(
+    session: &Session,
+    key: String,
+) -> Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>> {
+    session
+        .declare_subscriber(key.clone())
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))
+}
+
+/// A subscriber to every liveliness token of this CDPR, including those already declared.
+pub async fn watch_peers(
+    session: &Session,
+    keys: &Keys,
+) -> Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>> {
+    session
+        .liveliness()
+        .declare_subscriber(keys.alive_all())
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot watch the liveliness tokens: {e}"))
+}
+
+/// Parses a `--clock` value: `realtime` (false) or `lockstep` (true).
+pub fn parse_lockstep(clock: &str) -> Result<bool> {
+    match clock {
+        "realtime" => Ok(false),
+        "lockstep" => Ok(true),
+        other => bail!("--clock {other:?}: expected realtime or lockstep"),
+    }
+}
+
 /// Initialises logging from `RUST_LOG` (default: errors only).
 pub fn init_log() {
     zenoh::init_log_from_env_or("error");

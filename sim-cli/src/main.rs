@@ -60,15 +60,8 @@ enum Command {
     Node {
         /// Scenario file.
         scenario: PathBuf,
-        /// Key prefix.
-        #[arg(long)]
-        prefix: Option<String>,
-        /// Endpoint to listen on (repeatable).
-        #[arg(long)]
-        listen: Vec<String>,
-        /// Endpoint to connect to (repeatable).
-        #[arg(long)]
-        connect: Vec<String>,
+        #[command(flatten)]
+        net: cdpr_net::NetArgs,
         /// `realtime` or `lockstep`.
         #[arg(long, default_value = "realtime")]
         clock: String,
@@ -103,30 +96,15 @@ fn main() -> Result<()> {
         Command::Equilibrium { params, max_time_s } => equilibrium(params, max_time_s),
         Command::Node {
             scenario,
-            prefix,
-            listen,
-            connect,
+            net,
             clock,
             summary,
             trace,
             events,
             controller,
         } => {
-            let lockstep = match clock.as_str() {
-                "realtime" => false,
-                "lockstep" => true,
-                other => bail!("--clock {other:?}: expected realtime or lockstep"),
-            };
-            let mut net = cdpr_net::NetConfig::default().with_env()?;
-            if let Some(p) = prefix {
-                net.prefix = p;
-            }
-            if !listen.is_empty() {
-                net.listen = listen;
-            }
-            if !connect.is_empty() {
-                net.connect = connect;
-            }
+            let lockstep = cdpr_net::parse_lockstep(&clock)?;
+            let net = net.apply(cdpr_net::NetConfig::default())?;
             cdpr_net::init_log();
             let rt = tokio::runtime::Builder::new_multi_thread()
                 .worker_threads(2)

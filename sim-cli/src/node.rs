@@ -72,20 +72,10 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     let session = opts.net.open().await?;
     let _token = cdpr_net::announce(&session, &keys, Role::Sim).await?;
     let state_pub = cdpr_net::publisher(&session, keys.state()).await?;
-    let applied_sub = session
-        .declare_subscriber(format!("{}/base/*/applied", keys.prefix()))
-        .await
-        .map_err(anyhow::Error::msg)?;
-    let obstacle_sub = session
-        .declare_subscriber(keys.obstacles())
-        .await
-        .map_err(anyhow::Error::msg)?;
-    let alive_sub = session
-        .liveliness()
-        .declare_subscriber(keys.alive_all())
-        .history(true)
-        .await
-        .map_err(anyhow::Error::msg)?;
+    let applied_sub =
+        cdpr_net::subscribe(&session, format!("{}/base/*/applied", keys.prefix())).await?;
+    let obstacle_sub = cdpr_net::subscribe(&session, keys.obstacles()).await?;
+    let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
 
     let period = scenario.params.sim.control_period_s;
     let mut world = World::from_scenario(&scenario)?;

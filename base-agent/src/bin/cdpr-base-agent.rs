@@ -44,15 +44,8 @@ struct Cli {
     /// Robot configuration file (TOML: [net] and [agent] tables); flags override it.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Key prefix.
-    #[arg(long)]
-    prefix: Option<String>,
-    /// Endpoint to listen on (repeatable).
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Endpoint to connect to (repeatable).
-    #[arg(long)]
-    connect: Vec<String>,
+    #[command(flatten)]
+    net: cdpr_net::NetArgs,
     /// Motors.
     #[arg(long, value_enum, default_value = "sim")]
     motors: MotorsKind,
@@ -97,7 +90,7 @@ impl SimMotors {
 #[tokio::main(flavor = "multi_thread", worker_threads = 1)]
 async fn main() -> Result<()> {
     cdpr_net::init_log();
-    let mut cli = Cli::parse();
+    let cli = Cli::parse();
     let file: RobotFile = match &cli.config {
         Some(p) => toml::from_str(
             &std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
@@ -112,35 +105,14 @@ async fn main() -> Result<()> {
     if !(1..=4).contains(&id) {
         bail!("base id must be 1..=4, got {id}");
     }
-    cli.id = Some(id);
     let cli_id = id;
-    let mut net = file.net.with_env()?;
-    if let Some(p) = cli.prefix {
-        net.prefix = p;
-    }
-    if !cli.listen.is_empty() {
-        net.listen = cli.listen;
-    }
-    if !cli.connect.is_empty() {
-        net.connect = cli.connect;
-    }
+    let net = cli.net.apply(file.net)?;
     let keys = net.keys()?;
     let session = net.open().await?;
     let _token = cdpr_net::announce(&session, &keys, Role::Base(cli_id)).await?;
-    let cmd_sub = session
-        .declare_subscriber(keys.command(cli_id))
-        .await
-        .map_err(anyhow::Error::msg)?;
-    let state_sub = session
-        .declare_subscriber(keys.state())
-        .await
-        .map_err(anyhow::Error::msg)?;
-    let alive_sub = session
-        .liveliness()
-        .declare_subscriber(keys.alive_all())
-        .history(true)
-        .await
-        .map_err(anyhow::Error::msg)?;
+    let cmd_sub = cdpr_net::subscribe(&session, keys.command(cli_id)).await?;
+    let state_sub = cdpr_net::subscribe(&session, keys.state()).await?;
+    let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
     let status_pub = cdpr_net::publisher(&session, keys.status(cli_id)).await?;
     let sim_motors = match cli.motors {
         MotorsKind::Sim => Some(SimMotors {
