@@ -75,6 +75,9 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     let applied_sub =
         cdpr_net::subscribe(&session, format!("{}/base/*/applied", keys.prefix())).await?;
     let obstacle_sub = cdpr_net::subscribe(&session, keys.obstacles()).await?;
+    // The coordinator's telemetry, for the summary's count of infeasible TTC periods.
+    let telemetry_sub = cdpr_net::subscribe(&session, keys.telemetry()).await?;
+    let mut ttc_infeasible = 0u64;
     let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
 
     let period = scenario.params.sim.control_period_s;
@@ -182,6 +185,14 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                         }
                     }
                 }
+                s = telemetry_sub.recv_async() => {
+                    if let Ok(s) = s
+                        && let Ok(t) = cdpr_proto::msg::Telemetry::from_json(&s.payload().to_bytes())
+                        && t.ttc_status == "infeasible"
+                    {
+                        ttc_infeasible += 1;
+                    }
+                }
                 _ = sigint.recv() => { stop = true; break; }
                 _ = sigterm.recv() => { stop = true; break; }
             }
@@ -233,7 +244,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     }
     eprintln!();
     let mut summary = rec.summary(&world, &scenario.name, "distributed", &opts.controller);
-    summary.ttc_infeasible_periods = 0;
+    summary.ttc_infeasible_periods = ttc_infeasible;
     let json = serde_json::to_string_pretty(&summary)?;
     if let Some(p) = &opts.summary {
         std::fs::write(p, &json)?;
