@@ -82,6 +82,25 @@ pub fn free_ports(n: usize) -> Result<Vec<u16>> {
         .collect()
 }
 
+/// The network flags of process `k` in a full mesh on the loopback: listen on `ports[k]`,
+/// connect to every other port, under `prefix`.
+pub fn mesh_args(prefix: &str, ports: &[u16], k: usize) -> Vec<String> {
+    let endpoint = |p: u16| format!("tcp/127.0.0.1:{p}");
+    let mut a = vec![
+        "--prefix".to_string(),
+        prefix.to_string(),
+        "--listen".into(),
+        endpoint(ports[k]),
+    ];
+    for (j, p) in ports.iter().enumerate() {
+        if j != k {
+            a.push("--connect".into());
+            a.push(endpoint(*p));
+        }
+    }
+    a
+}
+
 /// The path of one of the project's binaries: in `$CDPR_BIN_DIR` if set, else next to this
 /// executable (or one folder up, for test executables in `target/*/deps`).
 pub fn sibling(name: &str) -> Result<PathBuf> {
@@ -118,21 +137,7 @@ impl Fleet {
         let prefix = format!("cdpr/run-{}-{nanos}", std::process::id());
         let dir = std::env::temp_dir().join(format!("cdpr-run-{}-{nanos}", std::process::id()));
         std::fs::create_dir_all(&dir)?;
-        let net_args = |k: usize| {
-            let mut a = vec![
-                "--prefix".to_string(),
-                prefix.clone(),
-                "--listen".into(),
-                endpoint(ports[k]),
-            ];
-            for (j, p) in ports.iter().enumerate() {
-                if j != k {
-                    a.push("--connect".into());
-                    a.push(endpoint(*p));
-                }
-            }
-            a
-        };
+        let net_args = |k: usize| mesh_args(&prefix, &ports, k);
         let mut fleet = Fleet {
             procs: Vec::new(),
             dir: dir.clone(),

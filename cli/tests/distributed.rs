@@ -230,20 +230,7 @@ fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
         prefix: prefix.clone(),
         sim_endpoint: ep(ports[5]),
     };
-    let net = |k: usize| {
-        let mut a = vec![
-            "--prefix".to_string(),
-            prefix.clone(),
-            "--listen".into(),
-            ep(ports[k]),
-        ];
-        for (j, p) in ports.iter().enumerate() {
-            if j != k {
-                a.extend(["--connect".to_string(), ep(*p)]);
-            }
-        }
-        a
-    };
+    let net = |k: usize| cdpr::launch::mesh_args(&prefix, &ports, k);
     for id in 1..=4 {
         let child = Command::new(cdpr::launch::sibling("cdpr-base-agent").unwrap())
             .args(["--id", &id.to_string()])

@@ -78,6 +78,8 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     // The coordinator's telemetry, for the summary's count of infeasible TTC periods.
     let telemetry_sub = cdpr_net::subscribe(&session, keys.telemetry()).await?;
     let mut ttc_infeasible = 0u64;
+    // The target the coordinator tracks (from its telemetry), for the trace.
+    let mut target = scenario.path().point_at(0.0);
     let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
 
     let period = scenario.params.sim.control_period_s;
@@ -188,9 +190,11 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                 s = telemetry_sub.recv_async() => {
                     if let Ok(s) = s
                         && let Ok(t) = cdpr_proto::msg::Telemetry::from_json(&s.payload().to_bytes())
-                        && t.ttc_status == "infeasible"
                     {
-                        ttc_infeasible += 1;
+                        ttc_infeasible += (t.ttc_status == "infeasible") as u64;
+                        if t.target.is_finite() {
+                            target = t.target;
+                        }
                     }
                 }
                 _ = sigint.recv() => { stop = true; break; }
@@ -219,7 +223,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
             }
         });
         let rep = world.step(&cmds)?;
-        rec.record(&world, &rep, scenario.path().point_at(0.0));
+        rec.record(&world, &rep, target);
         if let Some(w) = &mut events {
             use std::io::Write;
             let e = Event {
