@@ -18,6 +18,7 @@ pub mod hardware;
 
 use std::collections::BTreeSet;
 
+use cdpr_proto::frames::clamp_norm;
 use cdpr_proto::keys::Role;
 use cdpr_proto::msg::{
     AgentMode, BaseCommand, BaseStatus, Message, MessageError, RejectCounts, SCHEMA_VERSION,
@@ -311,8 +312,8 @@ impl AgentCore {
                 (DVec2::ZERO, self.config.stop_decel_mps2)
             }
         };
-        let target = cdpr_clamp(target, self.config.v_max_mps);
-        let dv = cdpr_clamp(target - self.applied, accel * dt_s);
+        let target = clamp_norm(target, self.config.v_max_mps);
+        let dv = clamp_norm(target - self.applied, accel * dt_s);
         self.applied += dv;
         if self.mode == AgentMode::Stopping && self.applied == DVec2::ZERO {
             self.mode = AgentMode::Stopped;
@@ -335,12 +336,6 @@ impl AgentCore {
             stop_reason: self.stop_reason.as_ref().map(|r| r.to_string()),
         }
     }
-}
-
-/// Limits a vector to norm `max` (snapping to the target exactly when within reach).
-fn cdpr_clamp(v: DVec2, max: f64) -> DVec2 {
-    let n = v.length();
-    if n > max { v * (max / n) } else { v }
 }
 
 #[cfg(test)]

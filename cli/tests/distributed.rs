@@ -27,31 +27,40 @@ fn bin_dir() {
     }
 }
 
-fn distributed(scenario: &Path, controller: &str) -> (Summary, Vec<TracePoint>) {
-    let dir = std::env::temp_dir().join(format!("cdpr-dist-{}-{}", std::process::id(), controller));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (s, t) = (dir.join("s.json"), dir.join("t.json"));
+/// Runs `cdpr run SCENARIO --distributed ARGS...` from the repository root and requires success.
+fn cdpr_distributed(scenario: &Path, args: &[&str]) {
     let out = Command::new(env!("CARGO_BIN_EXE_cdpr"))
         .current_dir(root())
         .arg("run")
         .arg(scenario)
-        .args([
-            "--distributed",
-            "--clock",
-            "lockstep",
-            "--controller",
-            controller,
-        ])
-        .arg("--summary")
-        .arg(&s)
-        .arg("--trace")
-        .arg(&t)
+        .arg("--distributed")
+        .args(args)
         .output()
         .unwrap();
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn distributed(scenario: &Path, controller: &str) -> (Summary, Vec<TracePoint>) {
+    let dir = std::env::temp_dir().join(format!("cdpr-dist-{}-{}", std::process::id(), controller));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (s, t) = (dir.join("s.json"), dir.join("t.json"));
+    let (sp, tp) = (s.to_string_lossy(), t.to_string_lossy());
+    cdpr_distributed(
+        scenario,
+        &[
+            "--clock",
+            "lockstep",
+            "--controller",
+            controller,
+            "--summary",
+            &sp,
+            "--trace",
+            &tp,
+        ],
     );
     let summary = serde_json::from_str(&std::fs::read_to_string(&s).unwrap()).unwrap();
     let trace = serde_json::from_str(&std::fs::read_to_string(&t).unwrap()).unwrap();
@@ -182,25 +191,17 @@ fn a_real_time_run_moves_the_platform_along_its_path() {
         .replace("duration_s = 60.0", "duration_s = 6.0");
     std::fs::write(&scenario, text).unwrap();
     let s = dir.join("s.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_cdpr"))
-        .current_dir(root())
-        .arg("run")
-        .arg(&scenario)
-        .args([
-            "--distributed",
+    let sp = s.to_string_lossy();
+    cdpr_distributed(
+        &scenario,
+        &[
             "--clock",
             "realtime",
             "--controller",
             "ttc",
             "--summary",
-        ])
-        .arg(&s)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+            &sp,
+        ],
     );
     let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&s).unwrap()).unwrap();
     assert_eq!(summary.mode, "distributed");

@@ -7,6 +7,17 @@
 
 use glam::DVec3;
 
+/// Limits a planar vector (a base velocity) to norm `max`, keeping its direction.
+#[inline]
+pub fn clamp_norm(v: glam::DVec2, max: f64) -> glam::DVec2 {
+    let n2 = v.length_squared();
+    if n2 > max * max {
+        v * (max / n2.sqrt())
+    } else {
+        v
+    }
+}
+
 /// Number of mobile bases.
 pub const NUM_BASES: usize = 4;
 

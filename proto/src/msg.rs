@@ -96,7 +96,8 @@ impl ObstacleState {
         0.5 * self.diameter_m
     }
 
-    fn check(&self) -> Result<(), MessageError> {
+    /// Checks that the position is finite and the size positive.
+    pub fn check(&self) -> Result<(), MessageError> {
         finite3(self.p, "obstacle.p")?;
         if !(self.diameter_m.is_finite() && self.diameter_m > 0.0) {
             return Err(MessageError::OutOfRange {

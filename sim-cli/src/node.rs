@@ -77,7 +77,6 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     let obstacle_sub = cdpr_net::subscribe(&session, keys.obstacles()).await?;
     // The coordinator's telemetry, for the summary's count of infeasible TTC periods.
     let telemetry_sub = cdpr_net::subscribe(&session, keys.telemetry()).await?;
-    let mut ttc_infeasible = 0u64;
     // The target the coordinator tracks (from its telemetry), for the trace.
     let mut target = scenario.path().point_at(0.0);
     let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
@@ -180,10 +179,9 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                 }
                 s = obstacle_sub.recv_async() => {
                     if let Ok(s) = s && let Ok(o) = serde_json::from_slice::<ObstacleState>(&s.payload().to_bytes()) {
-                        if o.p.is_finite() && o.diameter_m > 0.0 && o.height_m > 0.0 && o.diameter_m.is_finite() && o.height_m.is_finite() {
-                            world.upsert_obstacle(Obstacle::placed(o.id, o.p, o.diameter_m, o.height_m));
-                        } else {
-                            eprintln!("warning: refused obstacle {o:?}");
+                        match o.check() {
+                            Ok(()) => world.upsert_obstacle(Obstacle::placed(o.id, o.p, o.diameter_m, o.height_m)),
+                            Err(e) => eprintln!("warning: refused obstacle {}: {e}", o.id),
                         }
                     }
                 }
@@ -191,7 +189,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                     if let Ok(s) = s
                         && let Ok(t) = cdpr_proto::msg::Telemetry::from_json(&s.payload().to_bytes())
                     {
-                        ttc_infeasible += (t.ttc_status == "infeasible") as u64;
+                        rec.ttc_infeasible_periods += (t.ttc_status == "infeasible") as u64;
                         if t.target.is_finite() {
                             target = t.target;
                         }
@@ -247,8 +245,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
         }
     }
     eprintln!();
-    let mut summary = rec.summary(&world, &scenario.name, "distributed", &opts.controller);
-    summary.ttc_infeasible_periods = ttc_infeasible;
+    let summary = rec.summary(&world, &scenario.name, "distributed", &opts.controller);
     let json = serde_json::to_string_pretty(&summary)?;
     if let Some(p) = &opts.summary {
         std::fs::write(p, &json)?;

@@ -2,16 +2,7 @@
 
 use glam::{DVec2, DVec3};
 
-/// Limits a planar vector to norm `max`.
-#[inline]
-pub fn clamp_norm(v: DVec2, max: f64) -> DVec2 {
-    let n2 = v.length_squared();
-    if n2 > max * max {
-        v * (max / n2.sqrt())
-    } else {
-        v
-    }
-}
+pub use cdpr_proto::frames::clamp_norm;
 
 /// One base: its position and the velocity it actually moves with.
 #[derive(Debug, Clone, Copy, PartialEq)]

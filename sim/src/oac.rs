@@ -282,6 +282,16 @@ mod tests {
         }
     }
 
+    /// The state of an MP at (1, 2) targeting itself, with bases `bases` and obstacle `o`.
+    fn state_with(bases: [DVec3; 4], o: ObstacleState) -> OacState {
+        build_state(
+            &snapshot(bases, vec![o]),
+            DVec3::new(1.0, 2.0, Z_M),
+            &[0.0; 8],
+            Some(&o),
+        )
+    }
+
     fn costs(s: &OacState) -> Costs {
         Costs::of(s, &RewardParams::default(), &RobotParams::default())
     }
@@ -379,12 +389,7 @@ mod tests {
         // Obstacle of radius 0.16 whose surface is 0.05 m from base 1's centre, along +x.
         let b1 = bases[0];
         let o = obstacle(b1.x + 0.21, b1.y, 0.32, 0.2);
-        let s = build_state(
-            &snapshot(bases, vec![o]),
-            DVec3::new(1.0, 2.0, Z_M),
-            &[0.0; 8],
-            Some(&o),
-        );
+        let s = state_with(bases, o);
         let c = costs(&s);
         // f_bo = 0.20 - 0.05 = 0.15 from base 1; base 4 is 0.21^2 + 0.41^2 -> 0.4607 - 0.16 = 0.30 away.
         assert!((c.bo - 0.15).abs() < 1e-9, "{c:?}");
@@ -397,24 +402,14 @@ mod tests {
         // Low obstacle (0.15 m) right under the MP at 0.2629: p_oz + h + d_po = -0.2629 + 0.15
         // + 0.2 = 0.0871 > 0 and the MP is over the footprint.
         let o = obstacle(1.0, 2.0, 0.32, 0.15);
-        let s = build_state(
-            &snapshot(bases, vec![o]),
-            DVec3::new(1.0, 2.0, Z_M),
-            &[0.0; 8],
-            Some(&o),
-        );
+        let s = state_with(bases, o);
         let c = costs(&s);
         assert!((c.po - 0.087_103).abs() < 1e-6, "{c:?}");
         // Cables start at the MP, above the top: no contact.
         assert_eq!(c.co, 0.0);
         // A tall one (1.0 m) there swallows the MP and the cables.
         let o = obstacle(1.0, 2.0, 0.32, 1.0);
-        let s = build_state(
-            &snapshot(bases, vec![o]),
-            DVec3::new(1.0, 2.0, Z_M),
-            &[0.0; 8],
-            Some(&o),
-        );
+        let s = state_with(bases, o);
         let c = costs(&s);
         assert_eq!(c.co, 1.0);
         assert!((c.po - (1.0 + 0.2 - Z_M)).abs() < 1e-6);
