@@ -58,14 +58,30 @@ pub struct Fleet {
     pub sim_endpoint: String,
 }
 
+/// Niceness of the base agents on a shared machine. On the robots every agent has a computer
+/// of its own; on localhost six processes share the cores, and each state wakes the coordinator
+/// and the four agents at once (the agents only note its arrival). Ranking the agents below the
+/// coordinator and the sim lets the coordinator compute first, as it would on the lab PC.
+pub const AGENT_NICENESS: i32 = 5;
+
+/// [`AGENT_NICENESS`], or `CDPR_AGENT_NICENESS` (0 turns it off; for comparisons).
+pub fn agent_niceness() -> i32 {
+    std::env::var("CDPR_AGENT_NICENESS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(AGENT_NICENESS)
+}
+
 /// Options of a distributed run.
 pub struct Launch<'a> {
     /// Scenario file.
     pub scenario: &'a Path,
     /// `realtime` or `lockstep`.
     pub clock: &'a str,
-    /// `ttc` or `apf`.
+    /// `ttc`, `apf` or `sac`.
     pub controller: &'a str,
+    /// The policy file for `sac`.
+    pub model: &'a Path,
     /// Ask the sim for a trace (for the plot).
     pub trace: bool,
 }
@@ -149,11 +165,12 @@ impl Fleet {
             let mut c = Command::new(&agent);
             c.args(["--id", &id.to_string(), "--clock", opts.clock]);
             c.args(net_args(id as usize - 1));
-            fleet.spawn(format!("base-{id}"), c)?;
+            fleet.spawn_niced(format!("base-{id}"), c, agent_niceness())?;
         }
         let mut c = Command::new(sibling("cdpr-coordinator")?);
         c.arg(opts.scenario);
         c.args(["--controller", opts.controller, "--clock", opts.clock]);
+        c.arg("--model").arg(opts.model);
         c.args(net_args(4));
         fleet.spawn("coordinator".into(), c)?;
         let mut c = Command::new(sibling("cdpr-sim")?);
@@ -170,9 +187,25 @@ impl Fleet {
         Ok(fleet)
     }
 
-    fn spawn(&mut self, name: String, mut c: Command) -> Result<()> {
+    fn spawn(&mut self, name: String, c: Command) -> Result<()> {
+        self.spawn_niced(name, c, 0)
+    }
+
+    /// Spawns with a scheduling niceness (`setpriority`, 0 = unchanged).
+    fn spawn_niced(&mut self, name: String, mut c: Command, nice: i32) -> Result<()> {
         // Own process group: the terminal's Ctrl-C goes to the launcher only.
         c.process_group(0);
+        if nice != 0 {
+            // SAFETY: setpriority is async-signal-safe and touches only the child.
+            unsafe {
+                c.pre_exec(move || {
+                    if libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                    Ok(())
+                });
+            }
+        }
         let child = c.spawn().with_context(|| format!("cannot start {name}"))?;
         self.procs.push(Proc { name, child });
         Ok(())

@@ -3,5 +3,6 @@
 #![warn(missing_docs)]
 
 pub mod launch;
+pub mod learn;
 pub mod netbench;
 pub mod plot;

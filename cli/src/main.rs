@@ -2,8 +2,12 @@
 //!
 //! - `cdpr run SCENARIO.toml --in-process [--controller ttc|apf] [--summary OUT.json]
 //!   [--plot OUT.svg]`: the closed loop sim + coordinator in one process.
+//! - `cdpr run SCENARIO.toml --distributed`: the same over Zenoh, one process per node.
+//! - `cdpr train --stages 2 --out models/oac.onnx`: train the learned policy, export it.
+//! - `cdpr eval --controller sac|apf|ttc --episodes N --seed S --json OUT`: seeded episodes.
 //! - `cdpr bench`: speed figures as one JSON object.
 
+use cdpr::learn::{self, DEFAULT_MODEL, EvalArgs, EvalController, TrainArgs};
 use cdpr::{launch, plot};
 
 use std::path::{Path, PathBuf};
@@ -11,7 +15,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use cdpr_coordinator::CycleOutput;
+use cdpr_coordinator::avoidance::AvoidanceController;
 use cdpr_coordinator::in_process::{self, ControllerKind, InProcessRun};
+use cdpr_policy::SacController;
 use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::Progress;
 use clap::{Parser, Subcommand, ValueEnum};
@@ -35,14 +41,53 @@ enum ControllerArg {
     Ttc,
     /// TTC fused with the artificial-potential-field avoidance baseline.
     Apf,
+    /// TTC fused with the learned SAC policy (`--model`, default models/oac.onnx).
+    Sac,
 }
 
-impl From<ControllerArg> for ControllerKind {
-    fn from(c: ControllerArg) -> Self {
-        match c {
-            ControllerArg::Ttc => ControllerKind::Ttc,
-            ControllerArg::Apf => ControllerKind::Apf,
+impl ControllerArg {
+    fn name(self) -> &'static str {
+        match self {
+            ControllerArg::Ttc => "ttc",
+            ControllerArg::Apf => "apf",
+            ControllerArg::Sac => "sac",
         }
+    }
+
+    /// The avoidance controller for an in-process run.
+    fn avoidance(
+        self,
+        scenario: &Scenario,
+        model: &Path,
+    ) -> Result<Option<Box<dyn AvoidanceController>>> {
+        Ok(match self {
+            ControllerArg::Ttc => ControllerKind::Ttc.avoidance(scenario),
+            ControllerArg::Apf => ControllerKind::Apf.avoidance(scenario),
+            ControllerArg::Sac => Some(Box::new(SacController::load(
+                model,
+                scenario.params.robot.v_max_mps,
+            )?)),
+        })
+    }
+}
+
+/// Which controller `cdpr eval` drives.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum EvalControllerArg {
+    /// The learned policy alone (`--model`).
+    Sac,
+    /// The artificial potential field alone.
+    Apf,
+    /// The tracking controller alone, straight at the target.
+    Ttc,
+}
+
+/// The default controller: the learned policy once a model is committed, the APF before.
+fn default_controller() -> ControllerArg {
+    if Path::new(DEFAULT_MODEL).exists() {
+        ControllerArg::Sac
+    } else {
+        ControllerArg::Apf
     }
 }
 
@@ -67,9 +112,13 @@ enum Command {
         /// machine allows).
         #[arg(long, default_value = "realtime")]
         clock: String,
-        /// Which controller moves the bases.
-        #[arg(long, value_enum, default_value = "apf")]
-        controller: ControllerArg,
+        /// Which controller moves the bases (default: `sac` when models/oac.onnx exists, else
+        /// `apf`).
+        #[arg(long, value_enum)]
+        controller: Option<ControllerArg>,
+        /// The learned policy for `--controller sac`.
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
         /// Write the summary JSON here (it is printed on stdout too).
         #[arg(long)]
         summary: Option<PathBuf>,
@@ -95,6 +144,67 @@ enum Command {
         /// Where to draw the plot.
         #[arg(long, default_value = "low-obstacle.png")]
         plot: PathBuf,
+    },
+    /// Train the learned obstacle-avoidance policy (SAC) and export it as ONNX.
+    Train {
+        /// 2: stage 1 on r1, then r2 (the paper's strategy); 1: r2 only (the reference).
+        #[arg(long, default_value_t = 2)]
+        stages: u8,
+        /// The ONNX file to write; `<out>.json` (summary) and `<out>.ckpt.json` (checkpoint) go
+        /// beside it.
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        out: PathBuf,
+        /// A TOML file of training settings (`cdpr_train::trainer::TrainConfig`).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Wall-time budget, minutes.
+        #[arg(long)]
+        max_minutes: Option<f64>,
+        /// Update budget.
+        #[arg(long)]
+        max_updates: Option<u64>,
+        /// Go on from `<out>.ckpt.json` if it exists.
+        #[arg(long)]
+        resume: bool,
+    },
+    /// Seeded episodes from the training distribution, the same for every controller.
+    Eval {
+        /// The controller.
+        #[arg(long, value_enum, default_value = "sac")]
+        controller: EvalControllerArg,
+        /// The policy for `sac`.
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+        /// Episodes.
+        #[arg(long, default_value_t = 200)]
+        episodes: usize,
+        /// Seed of the episodes.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write the report here (it is printed on stdout too).
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Without observation noise, action latency and base lag.
+        #[arg(long)]
+        nominal: bool,
+        /// Write every episode's statistics here (JSON array).
+        #[arg(long)]
+        per_episode: Option<PathBuf>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Draw training curves (accumulated reward against episodes, like the paper's Fig. 7) from
+    /// the summaries `cdpr train` wrote.
+    PlotTraining {
+        /// Summaries (`<out>.json`), one curve each.
+        summaries: Vec<PathBuf>,
+        /// The picture (SVG, or PNG by extension).
+        #[arg(long, default_value = "docs/training-curves.svg")]
+        out: PathBuf,
     },
     /// Speed figures as one JSON object.
     Bench {
@@ -125,17 +235,20 @@ fn main() -> Result<()> {
             distributed,
             clock,
             controller,
+            model,
             summary,
             plot,
             telemetry,
             trace,
             quiet,
         } => {
+            let controller = controller.unwrap_or_else(default_controller);
             if distributed {
                 return run_distributed(
                     &scenario,
                     &clock,
                     controller,
+                    &model,
                     summary.as_deref(),
                     plot.as_deref(),
                     trace.as_deref(),
@@ -143,7 +256,8 @@ fn main() -> Result<()> {
             }
             let scenario = Scenario::from_file(&scenario)?;
             let keep_trace = plot.is_some() || trace.is_some();
-            let out = run_in_process(&scenario, controller.into(), keep_trace, !quiet)?;
+            let avoidance = controller.avoidance(&scenario, &model)?;
+            let out = run_in_process(&scenario, avoidance, keep_trace, !quiet)?;
             if let Some(p) = &trace {
                 write(
                     p,
@@ -179,11 +293,97 @@ fn main() -> Result<()> {
         Command::Demo { plot } => run_distributed(
             Path::new("scenarios/low-obstacle.toml"),
             "realtime",
-            ControllerArg::Apf,
+            default_controller(),
+            Path::new(DEFAULT_MODEL),
             None,
             Some(&plot),
             None,
         ),
+        Command::Train {
+            stages,
+            out,
+            config,
+            seed,
+            max_minutes,
+            max_updates,
+            resume,
+        } => {
+            let summary = learn::train(TrainArgs {
+                stages,
+                out: out.clone(),
+                config,
+                seed,
+                max_minutes,
+                max_updates,
+                resume,
+            })?;
+            eprintln!(
+                "train: {} updates, {} episodes, {:.0} s, model {}, summary {}",
+                summary.updates,
+                summary.episodes,
+                summary.wall_s,
+                out.display(),
+                out.with_extension("json").display()
+            );
+            if !summary.losses_finite {
+                bail!("a loss became non-finite during training");
+            }
+            Ok(())
+        }
+        Command::Eval {
+            controller,
+            model,
+            episodes,
+            seed,
+            json,
+            nominal,
+            per_episode,
+            quiet,
+        } => {
+            let controller = match controller {
+                EvalControllerArg::Sac => EvalController::Sac,
+                EvalControllerArg::Apf => EvalController::Apf,
+                EvalControllerArg::Ttc => EvalController::Ttc,
+            };
+            let (report, episodes) = learn::eval(&EvalArgs {
+                controller,
+                model,
+                episodes,
+                seed,
+                nominal,
+                progress: !quiet,
+            })?;
+            if let Some(p) = &per_episode {
+                write(p, &serde_json::to_string(&episodes)?)?;
+            }
+            let text = serde_json::to_string_pretty(&report)?;
+            if let Some(p) = &json {
+                write(p, &text)?;
+            }
+            println!("{text}");
+            Ok(())
+        }
+        Command::PlotTraining { summaries, out } => {
+            let mut runs = Vec::new();
+            for p in &summaries {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("cannot read {}", p.display()))?;
+                let s: cdpr_train::trainer::TrainSummary = serde_json::from_str(&text)
+                    .with_context(|| format!("{} is not a training summary", p.display()))?;
+                runs.push(s);
+            }
+            let svg = plot::training_curves(&runs);
+            if out
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+            {
+                plot::write_png(&svg, &out)?;
+            } else {
+                write(&out, &svg)?;
+            }
+            eprintln!("plot: {}", out.display());
+            Ok(())
+        }
         Command::Bench {
             scenario,
             network_s,
@@ -218,10 +418,12 @@ fn telemetry_line(t_s: f64, c: &CycleOutput) -> String {
 
 /// A distributed run on localhost: six processes over Zenoh; the same summary and plot as an
 /// in-process run, with `mode = "distributed"`.
+#[allow(clippy::too_many_arguments)]
 fn run_distributed(
     scenario_path: &Path,
     clock: &str,
     controller: ControllerArg,
+    model: &Path,
     summary_path: Option<&Path>,
     plot: Option<&Path>,
     trace_path: Option<&Path>,
@@ -230,15 +432,17 @@ fn run_distributed(
         bail!("--clock {clock:?}: expected realtime or lockstep");
     }
     let scenario = Scenario::from_file(scenario_path)?;
-    let controller = match controller {
-        ControllerArg::Ttc => "ttc",
-        ControllerArg::Apf => "apf",
-    };
+    if controller == ControllerArg::Sac {
+        // Refuse a wrong model here, with the same message the coordinator node would give.
+        cdpr_policy::SacPolicy::load(model)?;
+    }
+    let controller = controller.name();
     launch::install_signal_handler();
     let mut fleet = launch::Fleet::start(&launch::Launch {
         scenario: scenario_path,
         clock,
         controller,
+        model,
         trace: plot.is_some() || trace_path.is_some(),
     })?;
     eprintln!(
@@ -285,12 +489,12 @@ fn write(path: &Path, text: &str) -> Result<()> {
 
 fn run_in_process(
     scenario: &Scenario,
-    kind: ControllerKind,
+    avoidance: Option<Box<dyn AvoidanceController>>,
     keep_trace: bool,
     progress: bool,
 ) -> Result<InProcessRun> {
     let wall = Instant::now();
-    let run = in_process::run(scenario, kind, keep_trace, |p: &Progress| {
+    let run = in_process::run_with(scenario, avoidance, keep_trace, |p: &Progress| {
         if progress {
             eprint!(
                 "\r[{}] {:>5.1} / {:.1} s simulated, {:.1} s wall, tracking error {:.3} m, contact periods {}   ",
@@ -344,11 +548,64 @@ struct Bench {
     zenoh_pingpong_us: Option<Percentiles>,
     #[serde(skip_serializing_if = "Option::is_none")]
     zenoh_pingpong_bytes: Option<usize>,
+    /// Which policy file the inference figures used.
+    policy_model: String,
+    /// One state through the policy with tract (the coordinator's path), us.
+    policy_inference_us: Percentiles,
+    /// The same file and states with onnxruntime from Python (`bench/policy_onnxruntime.py`),
+    /// when python3 with onnxruntime is installed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    policy_inference_onnxruntime_us: Option<serde_json::Value>,
+    /// Median of one SAC update at batch 256 (burn, flex backend, one thread), ms.
+    sac_update_ms: f64,
+    /// Training-environment decisions per second (one environment, 5 control periods each).
+    env_steps_per_s: f64,
+}
+
+/// Times the policy: `model` if it exists, else a freshly initialised network exported the
+/// same way (same graph, same cost).
+fn policy_bench(model: &Path) -> Result<(String, Percentiles, Option<serde_json::Value>)> {
+    let (path, bytes) = if model.exists() {
+        (model.to_path_buf(), std::fs::read(model)?)
+    } else {
+        let sac = cdpr_train::sac::Sac::new(Default::default(), 1);
+        let w = sac.actor.to_weights(&sac.normaliser, 0.2);
+        let bytes = cdpr_policy::onnx::export(&w, 5, "{}", &[]).map_err(anyhow::Error::msg)?;
+        let tmp = std::env::temp_dir().join(format!("cdpr-bench-{}.onnx", std::process::id()));
+        std::fs::write(&tmp, &bytes)?;
+        (tmp, bytes)
+    };
+    let mut policy = cdpr_policy::SacPolicy::from_bytes(&bytes, &path)?;
+    let states: Vec<[f32; 28]> = (0..10_200)
+        .map(|k| std::array::from_fn(|j| ((k * 31 + j * 7) as f32 * 0.013).sin()))
+        .collect();
+    let mut us = Vec::with_capacity(10_000);
+    for (k, s) in states.iter().enumerate() {
+        let t = Instant::now();
+        let a = policy.act(s)?;
+        std::hint::black_box(a);
+        if k >= 200 {
+            us.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    let reference = std::process::Command::new("python3")
+        .arg("bench/policy_onnxruntime.py")
+        .arg(&path)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| serde_json::from_slice(&o.stdout).ok());
+    Ok((path.display().to_string(), percentiles(us), reference))
 }
 
 fn bench(scenario_path: &Path, network_s: f64) -> Result<()> {
     let scenario = &Scenario::from_file(scenario_path)?;
-    let run = run_in_process(scenario, ControllerKind::Apf, false, false)?;
+    let run = run_in_process(
+        scenario,
+        ControllerKind::Apf.avoidance(scenario),
+        false,
+        false,
+    )?;
     if run.cycles.is_empty() {
         bail!("the scenario has no control period");
     }
@@ -368,8 +625,17 @@ fn bench(scenario_path: &Path, network_s: f64) -> Result<()> {
         transport_overhead_us: None,
         zenoh_pingpong_us: None,
         zenoh_pingpong_bytes: None,
+        policy_model: String::new(),
+        policy_inference_us: percentiles(vec![0.0]),
+        policy_inference_onnxruntime_us: None,
+        sac_update_ms: cdpr_train::bench::sac_update_ms(256, 30),
+        env_steps_per_s: cdpr_train::bench::env_steps_per_s(20_000),
     };
     let mut out = out;
+    let (model, inference, reference) = policy_bench(Path::new(DEFAULT_MODEL))?;
+    out.policy_model = model;
+    out.policy_inference_us = inference;
+    out.policy_inference_onnxruntime_us = reference;
     if network_s > 0.0 {
         eprintln!(
             "bench: {network_s} s of the distributed loop in real time, then a Zenoh ping-pong"

@@ -34,6 +34,7 @@ pub fn distributed_latency(scenario: &Path, seconds: f64) -> Result<LatencySampl
         scenario: &short,
         clock: "realtime",
         controller: "apf",
+        model: std::path::Path::new(crate::learn::DEFAULT_MODEL),
         trace: false,
     })?;
     let status = fleet.wait_for_sim()?;

@@ -418,3 +418,109 @@ pub fn write_png(svg: &str, path: &Path) -> Result<()> {
         .save_png(path)
         .with_context(|| format!("cannot write {}", path.display()))
 }
+
+/// Training curves like the paper's Fig. 7: the mean accumulated r2 of the recent training
+/// episodes against episodes (left), and the evaluation success rate against wall time (right),
+/// one colour per run (e.g. the two-stage run and the one-stage reference).
+#[must_use]
+pub fn training_curves(runs: &[cdpr_train::trainer::TrainSummary]) -> String {
+    const COLOURS: [&str; 4] = ["#0b3d91", "#d62728", "#009e73", "#e69f00"];
+    let mut svg = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{W}\" height=\"490\" font-family=\"DejaVu Sans, sans-serif\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
+    );
+    let label = |r: &cdpr_train::trainer::TrainSummary| {
+        if r.config.stages >= 2 {
+            "two-stage (r1, then r2)".to_string()
+        } else {
+            "one-stage (r2 only)".to_string()
+        }
+    };
+    let max_ep = runs
+        .iter()
+        .flat_map(|r| r.curve.iter().map(|p| p.episode as f64))
+        .fold(1.0, f64::max);
+    let (mut lo_r, mut hi_r) = (f64::INFINITY, f64::NEG_INFINITY);
+    for p in runs.iter().flat_map(|r| r.curve.iter()) {
+        if p.mean_return_r2.is_finite() && p.episode > 0 {
+            lo_r = lo_r.min(p.mean_return_r2);
+            hi_r = hi_r.max(p.mean_return_r2);
+        }
+    }
+    if !lo_r.is_finite() {
+        (lo_r, hi_r) = (-1.0, 0.0);
+    }
+    let hi_r = hi_r.max(lo_r + 1.0);
+    let left = Axes {
+        x0: 80.0,
+        y0: 40.0,
+        w: 480.0,
+        h: 340.0,
+        lo: DVec2::new(0.0, lo_r),
+        hi: DVec2::new(max_ep, hi_r),
+    };
+    left.frame(
+        &mut svg,
+        "Accumulated reward r2 (mean of the recent training episodes)",
+        "episodes",
+        "accumulated reward",
+        (nice_step(max_ep), nice_step(hi_r - lo_r)),
+    );
+    let max_t = runs
+        .iter()
+        .flat_map(|r| r.evals.iter().map(|e| e.wall_s / 60.0))
+        .fold(1.0, f64::max);
+    let right = Axes {
+        x0: 660.0,
+        y0: 40.0,
+        w: 480.0,
+        h: 340.0,
+        lo: DVec2::ZERO,
+        hi: DVec2::new(max_t, 1.0),
+    };
+    right.frame(
+        &mut svg,
+        "Evaluation success rate (deterministic policy)",
+        "wall time [min]",
+        "success rate",
+        (nice_step(max_t), 0.2),
+    );
+    for (k, r) in runs.iter().enumerate() {
+        let c = COLOURS[k % COLOURS.len()];
+        svg += &left.polyline(
+            r.curve
+                .iter()
+                .filter(|p| p.episode > 0 && p.mean_return_r2.is_finite())
+                .map(|p| DVec2::new(p.episode as f64, p.mean_return_r2)),
+            &format!("stroke=\"{c}\" stroke-width=\"1.6\""),
+        );
+        if let Some(u) = r.stage2_from_update {
+            if let Some(p) = r.curve.iter().find(|p| p.updates >= u) {
+                let (x, y0) = left.px(DVec2::new(p.episode as f64, hi_r));
+                let (_, y1) = left.px(DVec2::new(p.episode as f64, lo_r));
+                let _ = writeln!(
+                    svg,
+                    "<line x1=\"{x:.1}\" y1=\"{y0:.1}\" x2=\"{x:.1}\" y2=\"{y1:.1}\" stroke=\"{c}\" stroke-dasharray=\"4 3\"/>\n<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\" fill=\"{c}\">stage 2</text>",
+                    x + 3.0,
+                    y0 + 12.0
+                );
+            }
+        }
+        svg += &right.polyline(
+            r.evals
+                .iter()
+                .map(|e| DVec2::new(e.wall_s / 60.0, e.report.success_rate)),
+            &format!("stroke=\"{c}\" stroke-width=\"1.6\""),
+        );
+        let _ = writeln!(
+            svg,
+            "<rect x=\"90\" y=\"{:.0}\" width=\"14\" height=\"4\" fill=\"{c}\"/><text x=\"110\" y=\"{:.0}\" font-size=\"12\">{} ({} episodes, {:.0} min)</text>",
+            440.0 + 18.0 * k as f64,
+            445.0 + 18.0 * k as f64,
+            label(r),
+            r.episodes,
+            r.wall_s / 60.0
+        );
+    }
+    svg += "</svg>\n";
+    svg
+}

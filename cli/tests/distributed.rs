@@ -118,6 +118,7 @@ fn moving_fleet() -> Fleet {
         scenario: &path,
         clock: "realtime",
         controller: "ttc",
+        model: std::path::Path::new(cdpr::learn::DEFAULT_MODEL),
         trace: false,
     })
     .unwrap();

@@ -9,8 +9,10 @@ use std::time::Duration;
 
 use anyhow::{Result, bail};
 use cdpr_coordinator::Coordinator;
+use cdpr_coordinator::avoidance::AvoidanceController;
 use cdpr_coordinator::in_process::ControllerKind;
 use cdpr_net::NetConfig;
+use cdpr_policy::SacController;
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::keys::Role;
 use cdpr_proto::msg::{BaseCommand, Message, SCHEMA_VERSION, StateSnapshot, Telemetry};
@@ -27,9 +29,12 @@ use glam::DVec2;
 struct Cli {
     /// Scenario file: the trajectory to track and the parameters.
     scenario: PathBuf,
-    /// `ttc` or `apf`.
+    /// `ttc`, `apf` or `sac` (the learned policy from `--model`).
     #[arg(long, default_value = "apf")]
     controller: String,
+    /// The learned policy (ONNX) for `--controller sac`.
+    #[arg(long, default_value = "models/oac.onnx")]
+    model: PathBuf,
     #[command(flatten)]
     net: cdpr_net::NetArgs,
     /// `realtime` (commands stamped with the wall clock) or `lockstep` (with the state's time).
@@ -44,13 +49,19 @@ struct Cli {
 async fn main() -> Result<()> {
     cdpr_net::init_log();
     let cli = Cli::parse();
-    let kind = match cli.controller.as_str() {
-        "ttc" => ControllerKind::Ttc,
-        "apf" => ControllerKind::Apf,
-        other => bail!("--controller {other:?}: expected ttc or apf"),
-    };
     let lockstep = cdpr_net::parse_lockstep(&cli.clock)?;
     let scenario = Scenario::from_file(&cli.scenario)?;
+    // The policy file is checked before the node joins the network: a wrong file never gets to
+    // command a base.
+    let avoidance: Option<Box<dyn AvoidanceController>> = match cli.controller.as_str() {
+        "ttc" => ControllerKind::Ttc.avoidance(&scenario),
+        "apf" => ControllerKind::Apf.avoidance(&scenario),
+        "sac" => Some(Box::new(SacController::load(
+            &cli.model,
+            scenario.params.robot.v_max_mps,
+        )?)),
+        other => bail!("--controller {other:?}: expected ttc, apf or sac"),
+    };
     let net = cli.net.apply(NetConfig::default())?;
     let keys = net.keys()?;
     let session = net.open().await?;
@@ -62,7 +73,7 @@ async fn main() -> Result<()> {
         cmd_pubs.push(cdpr_net::publisher(&session, keys.command(id)).await?);
     }
     let telemetry_pub = cdpr_net::publisher(&session, keys.telemetry()).await?;
-    let mut coord = Coordinator::for_scenario(&scenario, kind);
+    let mut coord = Coordinator::for_scenario_with(&scenario, avoidance);
     let period = scenario.params.sim.control_period_s;
     let mut alive: BTreeSet<Role> = BTreeSet::new();
     let mut seq = 0u64;

@@ -14,7 +14,31 @@ fn coordinator(args: &[&str]) -> std::process::Output {
 fn refuses_bad_arguments() {
     let out = coordinator(&["scenarios/straight.toml", "--controller", "magic"]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("expected ttc or apf"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected ttc, apf or sac"));
+    // A policy file that is missing or not a policy is refused before the node joins the
+    // network, with the file's name.
+    let out = coordinator(&[
+        "scenarios/straight.toml",
+        "--controller",
+        "sac",
+        "--model",
+        "/nonexistent/oac.onnx",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/oac.onnx"));
+    let out = coordinator(&[
+        "scenarios/straight.toml",
+        "--controller",
+        "sac",
+        "--model",
+        "scenarios/straight.toml",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("scenarios/straight.toml") && err.contains("not"),
+        "{err}"
+    );
     let out = coordinator(&["scenarios/nope.toml"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("scenarios/nope.toml"));

@@ -44,9 +44,31 @@ pub enum ControllerKind {
     Apf,
 }
 
+impl ControllerKind {
+    /// The avoidance controller of this kind (`None` for the TTC alone).
+    pub fn avoidance(self, scenario: &Scenario) -> Option<Box<dyn AvoidanceController>> {
+        match self {
+            ControllerKind::Ttc => None,
+            ControllerKind::Apf => Some(Box::new(Apf::new(
+                ApfConfig::default(),
+                &scenario.params.robot,
+            ))),
+        }
+    }
+}
+
 impl Coordinator {
     /// The coordinator for a scenario: its parameters, its trajectory, the chosen controllers.
     pub fn for_scenario(scenario: &Scenario, kind: ControllerKind) -> Self {
+        Self::for_scenario_with(scenario, kind.avoidance(scenario))
+    }
+
+    /// The coordinator for a scenario with any avoidance controller (the learned policy lives
+    /// in `cdpr-policy`, outside this crate).
+    pub fn for_scenario_with(
+        scenario: &Scenario,
+        avoidance: Option<Box<dyn AvoidanceController>>,
+    ) -> Self {
         let p = &scenario.params;
         let ttc = Ttc::new(&p.ttc, &p.robot, TtcConfig::default());
         let target = TargetTracker::new(
@@ -54,10 +76,6 @@ impl Coordinator {
             scenario.trajectory.speed_mps,
             TargetConfig::default(),
         );
-        let avoidance: Option<Box<dyn AvoidanceController>> = match kind {
-            ControllerKind::Ttc => None,
-            ControllerKind::Apf => Some(Box::new(Apf::new(ApfConfig::default(), &p.robot))),
-        };
         Coordinator::new(p, ttc, target, avoidance)
     }
 }
@@ -79,7 +97,17 @@ pub fn run(
     keep_trace: bool,
     progress: impl FnMut(&Progress),
 ) -> Result<InProcessRun, SimError> {
-    let mut coord = Coordinator::for_scenario(scenario, kind);
+    run_with(scenario, kind.avoidance(scenario), keep_trace, progress)
+}
+
+/// Runs a scenario with sim and coordinator in this process, with any avoidance controller.
+pub fn run_with(
+    scenario: &Scenario,
+    avoidance: Option<Box<dyn AvoidanceController>>,
+    keep_trace: bool,
+    progress: impl FnMut(&Progress),
+) -> Result<InProcessRun, SimError> {
+    let mut coord = Coordinator::for_scenario_with(scenario, avoidance);
     let name = coord.controller_name().to_string();
     let mut cycles = Vec::new();
     let period = scenario.params.sim.control_period_s;

@@ -19,3 +19,22 @@ pub fn shipped(name: &str) -> Scenario {
 pub fn inline(text: &str) -> Scenario {
     Scenario::from_toml_str(text, "<test>").unwrap_or_else(|e| panic!("{e}"))
 }
+
+/// An unlisted scenario: a low cylinder that moves in and stops slightly off a straight path.
+pub fn offset_low() -> Scenario {
+    inline(
+        r#"
+name = "offset-low"
+duration_s = 70.0
+[initial]
+mp_xy = [0.0, 0.0]
+[trajectory]
+waypoints = [[0.0, 0.0], [3.0, 0.0]]
+speed_mps = 0.06
+[[obstacles]]
+diameter_m = 0.25
+height_m = 0.3
+path = [{ t_s = 0.0, xy = [1.4, -1.0] }, { t_s = 6.0, xy = [1.4, -0.12] }]
+"#,
+    )
+}

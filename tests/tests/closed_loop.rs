@@ -3,7 +3,7 @@
 
 use cdpr_coordinator::in_process::{ControllerKind, run};
 use cdpr_sim::run::Summary;
-use cdpr_tests::{inline, shipped};
+use cdpr_tests::{inline, offset_low, shipped};
 
 fn summary(s: &cdpr_proto::scenario::Scenario, kind: ControllerKind) -> Summary {
     run(s, kind, false, |_| {}).unwrap().summary
@@ -70,21 +70,7 @@ fn apf_passes_over_the_low_obstacle_and_around_the_high_one() {
 #[test]
 fn apf_avoids_obstacles_in_unlisted_scenarios() {
     // A low cylinder stopping slightly off the path, and two tall ones on either side of it.
-    let offset_low = inline(
-        r#"
-name = "offset-low"
-duration_s = 70.0
-[initial]
-mp_xy = [0.0, 0.0]
-[trajectory]
-waypoints = [[0.0, 0.0], [3.0, 0.0]]
-speed_mps = 0.06
-[[obstacles]]
-diameter_m = 0.25
-height_m = 0.3
-path = [{ t_s = 0.0, xy = [1.4, -1.0] }, { t_s = 6.0, xy = [1.4, -0.12] }]
-"#,
-    );
+    let offset_low = offset_low();
     let two_high = inline(
         r#"
 name = "two-high"

@@ -1,0 +1,232 @@
+//! `cdpr train` and `cdpr eval`: the learned policy's training run, its export, and the seeded
+//! evaluation of every controller on the training distribution.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use cdpr_policy::{PolicyWeights, SacPolicy, onnx};
+use cdpr_proto::params::Params;
+use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
+use cdpr_train::env::{EnvConfig, EpisodeStats};
+use cdpr_train::eval::{
+    ApfController, BatchController, BatchPolicy, EvalReport, PolicyController, TtcController,
+    evaluate, progress_bar,
+};
+use cdpr_train::trainer::{Checkpoint, RunPaths, TrainConfig, TrainSummary, Trainer};
+
+/// The committed model, the default of `--model`.
+pub const DEFAULT_MODEL: &str = "models/oac.onnx";
+
+/// Options of `cdpr train`.
+pub struct TrainArgs {
+    /// 1 or 2 stages.
+    pub stages: u8,
+    /// Where the ONNX goes (summary and checkpoint beside it).
+    pub out: PathBuf,
+    /// A TOML file with a `TrainConfig` (defaults otherwise).
+    pub config: Option<PathBuf>,
+    /// Seed override.
+    pub seed: Option<u64>,
+    /// Wall-time budget override, minutes.
+    pub max_minutes: Option<f64>,
+    /// Update budget override.
+    pub max_updates: Option<u64>,
+    /// Go on from the checkpoint beside `out` if there is one.
+    pub resume: bool,
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot move into {}", path.display()))
+}
+
+/// Writes `w` as the ONNX file `out` with the run's configuration in its metadata.
+pub fn export_model(
+    w: &PolicyWeights,
+    cfg: &TrainConfig,
+    out: &Path,
+    extra: &[(&str, String)],
+) -> Result<()> {
+    let json = serde_json::to_string(cfg)?;
+    let bytes = onnx::export(w, cfg.env.decision_periods, &json, extra)
+        .map_err(|e| anyhow::anyhow!("export: {e}"))?;
+    write_atomic(out, &bytes)
+}
+
+/// `cdpr train`.
+pub fn train(args: TrainArgs) -> Result<TrainSummary> {
+    let mut cfg = match &args.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read {}", p.display()))?;
+            toml::from_str::<TrainConfig>(&text).with_context(|| format!("{}", p.display()))?
+        }
+        None => TrainConfig::default(),
+    };
+    if !(1..=2).contains(&args.stages) {
+        bail!("--stages {}: expected 1 or 2", args.stages);
+    }
+    cfg.stages = args.stages;
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    if let Some(m) = args.max_minutes {
+        cfg.max_wall_s = m * 60.0;
+    }
+    if let Some(u) = args.max_updates {
+        cfg.max_updates = u;
+    }
+    let params = Params::default();
+    let paths = RunPaths::for_model(&args.out);
+    let mut trainer = if args.resume && paths.checkpoint.exists() {
+        let text = std::fs::read_to_string(&paths.checkpoint)?;
+        let ck: Checkpoint = serde_json::from_str(&text)
+            .with_context(|| format!("checkpoint {} is unreadable", paths.checkpoint.display()))?;
+        eprintln!(
+            "train: resuming {} at {} updates, {} episodes, stage {}",
+            paths.checkpoint.display(),
+            ck.updates,
+            ck.episodes,
+            ck.stage
+        );
+        let mut ck = ck;
+        // Budgets given on the command line extend a resumed run.
+        ck.config.max_wall_s = cfg.max_wall_s;
+        ck.config.max_updates = cfg.max_updates;
+        Trainer::resume(&ck, params).map_err(|e| anyhow::anyhow!("resume: {e}"))?
+    } else {
+        Trainer::new(cfg.clone(), params)
+    };
+    let cfg = trainer.cfg.clone();
+    eprintln!(
+        "train: {} stage(s), seed {}, {} envs, batch {}, {} updates per step, budget {:.0} min / {} updates -> {}",
+        cfg.stages,
+        cfg.seed,
+        cfg.envs,
+        cfg.sac.batch,
+        cfg.updates_per_step,
+        cfg.max_wall_s / 60.0,
+        cfg.max_updates,
+        args.out.display()
+    );
+    let out = args.out.clone();
+    let ckpt_path = paths.checkpoint.clone();
+    let mut save_err = None;
+    let summary = trainer.run(
+        |line| eprintln!("train: {line}"),
+        |ck, best| {
+            let r = (|| -> Result<()> {
+                write_atomic(&ckpt_path, serde_json::to_string(ck)?.as_bytes())?;
+                if let Some(w) = best {
+                    export_model(w, &ck.config, &out, &[])?;
+                }
+                Ok(())
+            })();
+            if let Err(e) = r {
+                save_err = Some(e);
+            }
+        },
+    );
+    if let Some(e) = save_err {
+        return Err(e.context("saving a checkpoint failed"));
+    }
+    // No stage-2 evaluation yet (a short run): export the final policy so a file exists.
+    if summary.best_eval.is_none() {
+        export_model(&trainer.best_weights(), &cfg, &args.out, &[])?;
+    }
+    write_atomic(
+        &args.out.with_extension("json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    Ok(summary)
+}
+
+/// Which controller `cdpr eval` drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EvalController {
+    /// The learned policy from an ONNX file (tract).
+    Sac,
+    /// The artificial potential field.
+    Apf,
+    /// The tracking controller alone.
+    Ttc,
+}
+
+struct TractPolicy(SacPolicy);
+
+impl BatchPolicy for TractPolicy {
+    fn act_batch(&mut self, obs: &[[f32; STATE_DIM]]) -> Vec<[f32; ACTION_DIM]> {
+        // A failed inference is a bug in a checked model; stop the bases rather than guess.
+        self.0
+            .act_batch(obs)
+            .unwrap_or_else(|_| vec![[0.0; ACTION_DIM]; obs.len()])
+    }
+}
+
+/// Options of `cdpr eval`.
+pub struct EvalArgs {
+    /// Controller.
+    pub controller: EvalController,
+    /// ONNX file for `sac`.
+    pub model: PathBuf,
+    /// Episodes.
+    pub episodes: usize,
+    /// Seed of the episodes.
+    pub seed: u64,
+    /// Without observation noise, latency and base lag.
+    pub nominal: bool,
+    /// Progress bar on stderr.
+    pub progress: bool,
+}
+
+/// Loads the environment configuration a model was trained with (from its metadata), or the
+/// defaults.
+pub fn env_config_of(policy: &SacPolicy) -> EnvConfig {
+    policy
+        .training_config()
+        .and_then(|j| serde_json::from_str::<TrainConfig>(j).ok())
+        .map(|c| c.env)
+        .unwrap_or_default()
+}
+
+/// `cdpr eval`.
+pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
+    let params = Params::default();
+    let mut env_cfg = EnvConfig::default();
+    let mut ctrl: Box<dyn BatchController> = match args.controller {
+        EvalController::Sac => {
+            let p = SacPolicy::load(&args.model)?;
+            env_cfg = env_config_of(&p);
+            Box::new(PolicyController {
+                decision_periods: p.decision_periods(),
+                policy: TractPolicy(p),
+                name: "sac".into(),
+            })
+        }
+        EvalController::Apf => Box::new(ApfController::new(&params)),
+        EvalController::Ttc => Box::new(TtcController::new(&params)),
+    };
+    if args.nominal {
+        env_cfg = env_cfg.nominal();
+    }
+    let label = format!("eval {}", ctrl.name());
+    let mut bar = progress_bar(&label);
+    let progress = args.progress;
+    Ok(evaluate(
+        ctrl.as_mut(),
+        &env_cfg,
+        &params,
+        args.episodes,
+        args.seed,
+        50,
+        |d, t| {
+            if progress {
+                bar(d, t)
+            }
+        },
+    ))
+}

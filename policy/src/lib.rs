@@ -1,0 +1,19 @@
+//! The learned obstacle-avoidance policy's ONNX contract (SPEC 7).
+//!
+//! - [`weights`]: the deterministic policy as plain numbers, with a reference forward pass.
+//! - [`onnx`]: writes it as one ONNX graph (normalisation, attention, feature extractor, tanh,
+//!   scaling to m/s inside), with the state layout version and the training configuration in the
+//!   metadata.
+//! - [`runtime`]: loads a file with tract-onnx, refuses one whose shapes or layout do not match,
+//!   and serves the coordinator's [`AvoidanceController`](cdpr_coordinator::avoidance::AvoidanceController).
+//!
+//! Only this crate depends on tract (the slowest crate of the stack to build); the onboard agent
+//! and the simulator never do.
+#![warn(missing_docs)]
+
+pub mod onnx;
+pub mod runtime;
+pub mod weights;
+
+pub use runtime::{PolicyError, SacController, SacPolicy};
+pub use weights::{ATTENTION_GAIN, Dense, Normaliser, PolicyWeights};

@@ -1,0 +1,318 @@
+//! Runs the exported policy with tract-onnx, and serves the coordinator's avoidance interface.
+//!
+//! Loading checks the contract before anything runs: one input `[N, 28]` f32, one output
+//! `[N, 8]` f32, and the state layout version in the metadata equal to this build's
+//! ([`STATE_LAYOUT_VERSION`]). A file that fails any check is refused with a message naming it.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use cdpr_coordinator::avoidance::{AvoidanceController, from_action};
+use cdpr_proto::NUM_BASES;
+use cdpr_proto::frames::clamp_norm;
+use cdpr_sim::oac::{ACTION_DIM, OacState, STATE_DIM, STATE_LAYOUT_VERSION};
+use glam::DVec2;
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::dims;
+use tract_onnx::tract_core::internal::DimLike;
+
+use crate::onnx::{META_DECISION, META_LAYOUT, META_TRAINING, read_metadata};
+
+/// Why a policy file was refused or failed to run.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    /// The file could not be read.
+    #[error("cannot read policy file {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Not ONNX, or tract cannot build it.
+    #[error("policy file {path} is not a loadable ONNX model: {why}")]
+    Model {
+        /// The file.
+        path: PathBuf,
+        /// tract's or prost's message.
+        why: String,
+    },
+    /// The graph's inputs or outputs do not match the contract.
+    #[error(
+        "policy file {path} has the wrong shape: {why} (the contract: input `state` [N, 28] f32, output `action` [N, 8] f32)"
+    )]
+    Shape {
+        /// The file.
+        path: PathBuf,
+        /// What differs.
+        why: String,
+    },
+    /// The metadata is missing or names another state layout.
+    #[error("policy file {path}: {why}")]
+    Metadata {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        why: String,
+    },
+    /// Running the graph failed.
+    #[error("policy inference failed: {0}")]
+    Run(String),
+}
+
+/// A loaded policy: tract's optimised plan for a batch of one, and one for any batch size.
+pub struct SacPolicy {
+    single: Arc<TypedRunnableModel>,
+    state: TypedSimpleState,
+    batched: Arc<TypedRunnableModel>,
+    decision_periods: u32,
+    metadata: Vec<(String, String)>,
+    path: PathBuf,
+}
+
+impl std::fmt::Debug for SacPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SacPolicy")
+            .field("path", &self.path)
+            .field("decision_periods", &self.decision_periods)
+            .finish()
+    }
+}
+
+fn facts_of(model: &InferenceModel) -> Result<(String, String), String> {
+    let fmt = |f: &InferenceFact| format!("{f:?}");
+    let inputs = model.input_outlets().map_err(|e| e.to_string())?;
+    let outputs = model.output_outlets().map_err(|e| e.to_string())?;
+    if inputs.len() != 1 || outputs.len() != 1 {
+        return Err(format!(
+            "{} inputs and {} outputs, expected one of each",
+            inputs.len(),
+            outputs.len()
+        ));
+    }
+    let i = model.outlet_fact(inputs[0]).map_err(|e| e.to_string())?;
+    let o = model.outlet_fact(outputs[0]).map_err(|e| e.to_string())?;
+    Ok((fmt(i), fmt(o)))
+}
+
+impl SacPolicy {
+    /// Loads and checks `path`.
+    pub fn load(path: &Path) -> Result<Self, PolicyError> {
+        let bytes = std::fs::read(path).map_err(|source| PolicyError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// Loads and checks an ONNX file's bytes (`path` only names it in errors).
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, PolicyError> {
+        let p = path.to_path_buf();
+        let model_err = |why: String| PolicyError::Model {
+            path: p.clone(),
+            why,
+        };
+        let metadata = read_metadata(bytes).map_err(model_err)?;
+        let get = |k: &str| {
+            metadata
+                .iter()
+                .find(|(key, _)| key == k)
+                .map(|(_, v)| v.clone())
+        };
+        let meta_err = |why: String| PolicyError::Metadata {
+            path: p.clone(),
+            why,
+        };
+        let layout = get(META_LAYOUT).ok_or_else(|| {
+            meta_err(format!(
+                "no `{META_LAYOUT}` metadata: not a CDPR policy export"
+            ))
+        })?;
+        if layout != STATE_LAYOUT_VERSION.to_string() {
+            return Err(meta_err(format!(
+                "state layout version {layout}, this build uses {STATE_LAYOUT_VERSION}: retrain or export again"
+            )));
+        }
+        let decision_periods: u32 = match get(META_DECISION) {
+            Some(v) => v.parse().ok().filter(|&k| k >= 1).ok_or_else(|| {
+                meta_err(format!("`{META_DECISION}` = {v:?}: not a positive integer"))
+            })?,
+            None => 1,
+        };
+        let model = tract_onnx::onnx()
+            .model_for_read(&mut &bytes[..])
+            .map_err(|e| model_err(format!("{e:#}")))?;
+        let shape_err = |why: String| PolicyError::Shape {
+            path: p.clone(),
+            why,
+        };
+        let (fi, fo) = facts_of(&model).map_err(&shape_err)?;
+        let plan = |n: Option<usize>| -> Result<Arc<TypedRunnableModel>, PolicyError> {
+            let mut m = model.clone();
+            let fact: InferenceFact = match n {
+                Some(n) => f32::fact([n, STATE_DIM]).into(),
+                None => {
+                    let s = m.symbols.sym("N");
+                    f32::fact(dims!(s, STATE_DIM)).into()
+                }
+            };
+            m = m
+                .with_input_fact(0, fact)
+                .map_err(|e| shape_err(format!("input {fi}: {e:#}")))?;
+            let typed = m
+                .into_typed()
+                .map_err(|e| shape_err(format!("input {fi}, output {fo}: {e:#}")))?;
+            let out = typed
+                .output_fact(0)
+                .map_err(|e| shape_err(e.to_string()))?
+                .clone();
+            if out.datum_type != f32::datum_type() {
+                return Err(shape_err(format!("output is {:?}", out.datum_type)));
+            }
+            let width = out.shape.last().and_then(|d| d.to_usize().ok());
+            if out.rank() != 2 || width != Some(ACTION_DIM) {
+                return Err(shape_err(format!("output is {:?}", out.shape)));
+            }
+            typed
+                .into_optimized()
+                .and_then(|m| m.into_runnable())
+                .map_err(|e| model_err(format!("{e:#}")))
+        };
+        let single = plan(Some(1))?;
+        let batched = plan(None)?;
+        let state = single.spawn().map_err(|e| model_err(format!("{e:#}")))?;
+        Ok(Self {
+            single,
+            state,
+            batched,
+            decision_periods,
+            metadata,
+            path: p,
+        })
+    }
+
+    /// Control periods per decision the policy was trained with.
+    pub fn decision_periods(&self) -> u32 {
+        self.decision_periods
+    }
+
+    /// The file's metadata entries.
+    pub fn metadata(&self) -> &[(String, String)] {
+        &self.metadata
+    }
+
+    /// The training configuration recorded in the file (JSON), if any.
+    pub fn training_config(&self) -> Option<&str> {
+        self.metadata
+            .iter()
+            .find(|(k, _)| k == META_TRAINING)
+            .map(|(_, v)| v.as_str())
+    }
+
+    /// The action (m/s, 8 numbers) for one state.
+    pub fn act(&mut self, s: &[f32; STATE_DIM]) -> Result<[f32; ACTION_DIM], PolicyError> {
+        let input =
+            Tensor::from_shape(&[1, STATE_DIM], s).map_err(|e| PolicyError::Run(e.to_string()))?;
+        let out = self.state.run(tvec!(input.into_tvalue()));
+        Ok(rows(out)?[0])
+    }
+
+    /// Actions for a batch of states.
+    pub fn act_batch(
+        &mut self,
+        s: &[[f32; STATE_DIM]],
+    ) -> Result<Vec<[f32; ACTION_DIM]>, PolicyError> {
+        if s.is_empty() {
+            return Ok(Vec::new());
+        }
+        let flat: Vec<f32> = s.iter().flatten().copied().collect();
+        let input = Tensor::from_shape(&[s.len(), STATE_DIM], &flat)
+            .map_err(|e| PolicyError::Run(e.to_string()))?;
+        rows(self.batched.run(tvec!(input.into_tvalue())))
+    }
+
+    /// The plan for single states (benchmarks).
+    pub fn single_plan(&self) -> &Arc<TypedRunnableModel> {
+        &self.single
+    }
+}
+
+/// The rows of the graph's output `[N, 8]`.
+fn rows(out: TractResult<TVec<TValue>>) -> Result<Vec<[f32; ACTION_DIM]>, PolicyError> {
+    let out = out.map_err(|e| PolicyError::Run(format!("{e:#}")))?;
+    let view = out[0]
+        .to_plain_array_view::<f32>()
+        .map_err(|e| PolicyError::Run(e.to_string()))?;
+    let v: Vec<f32> = view.iter().copied().collect();
+    Ok(v.chunks(ACTION_DIM)
+        .map(|c| std::array::from_fn(|k| c[k]))
+        .collect())
+}
+
+/// The learned policy behind the coordinator's avoidance interface. It decides every
+/// `decision_periods` calls (as trained) and holds its velocities in between; a failed inference
+/// or a non-finite output gives zero velocity for that decision (never garbage) and is counted.
+pub struct SacController {
+    policy: SacPolicy,
+    v_max_mps: f64,
+    held: [DVec2; NUM_BASES],
+    calls: u64,
+    failures: u64,
+}
+
+impl SacController {
+    /// The controller for `policy` with the base speed limit `v_max_mps`.
+    pub fn new(policy: SacPolicy, v_max_mps: f64) -> Self {
+        Self {
+            policy,
+            v_max_mps,
+            held: [DVec2::ZERO; NUM_BASES],
+            calls: 0,
+            failures: 0,
+        }
+    }
+
+    /// Loads `path` as a controller.
+    pub fn load(path: &Path, v_max_mps: f64) -> Result<Self, PolicyError> {
+        Ok(Self::new(SacPolicy::load(path)?, v_max_mps))
+    }
+
+    /// Decisions that failed (inference error or non-finite output).
+    pub fn failures(&self) -> u64 {
+        self.failures
+    }
+
+    /// The policy.
+    pub fn policy(&self) -> &SacPolicy {
+        &self.policy
+    }
+}
+
+impl AvoidanceController for SacController {
+    fn name(&self) -> &str {
+        "sac"
+    }
+
+    fn reset(&mut self) {
+        self.held = [DVec2::ZERO; NUM_BASES];
+        self.calls = 0;
+    }
+
+    fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {
+        let k = u64::from(self.policy.decision_periods());
+        if self.calls % k == 0 {
+            self.held = match self.policy.act(&state.to_f32()) {
+                Ok(a) if a.iter().all(|v| v.is_finite()) => {
+                    let a64: [f64; ACTION_DIM] = a.map(f64::from);
+                    from_action(&a64).map(|v| clamp_norm(v, self.v_max_mps))
+                }
+                _ => {
+                    self.failures += 1;
+                    [DVec2::ZERO; NUM_BASES]
+                }
+            };
+        }
+        self.calls += 1;
+        self.held
+    }
+}

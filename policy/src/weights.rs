@@ -1,0 +1,194 @@
+//! The deterministic policy as plain numbers: the normalisation, the attention module, the
+//! feature extractor and the mean head (Section III-C), with a reference forward pass in plain
+//! Rust. The trainer fills it from its network; the exporter writes it as ONNX; tests compare
+//! tract's output of that file against [`PolicyWeights::forward`].
+
+use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
+use serde::{Deserialize, Serialize};
+
+/// A fully-connected layer `y = x W + b`, `W` stored row-major as `[d_in][d_out]` (burn's
+/// layout; ONNX Gemm with `transB = 0`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Dense {
+    /// Input width.
+    pub d_in: usize,
+    /// Output width.
+    pub d_out: usize,
+    /// `d_in * d_out` weights, row-major `[d_in][d_out]`.
+    pub w: Vec<f32>,
+    /// `d_out` biases.
+    pub b: Vec<f32>,
+}
+
+impl Dense {
+    /// `y = x W + b` for one input.
+    pub fn apply(&self, x: &[f32]) -> Vec<f32> {
+        assert_eq!(x.len(), self.d_in, "input width");
+        let mut y = self.b.clone();
+        for (i, xi) in x.iter().enumerate() {
+            let row = &self.w[i * self.d_out..(i + 1) * self.d_out];
+            for (yj, wij) in y.iter_mut().zip(row) {
+                *yj += xi * wij;
+            }
+        }
+        y
+    }
+
+    /// Whether the sizes agree and every number is finite.
+    pub fn check(&self, name: &str) -> Result<(), String> {
+        if self.w.len() != self.d_in * self.d_out || self.b.len() != self.d_out {
+            return Err(format!(
+                "layer {name}: {} weights and {} biases for {}x{}",
+                self.w.len(),
+                self.b.len(),
+                self.d_in,
+                self.d_out
+            ));
+        }
+        if !self.w.iter().chain(&self.b).all(|v| v.is_finite()) {
+            return Err(format!("layer {name}: non-finite weight"));
+        }
+        Ok(())
+    }
+}
+
+/// The fixed observation normalisation `x_n = (s - offset) * inv_scale` (SPEC 7). Fixed rather
+/// than running statistics: the state's units and ranges are known (metres around the MP,
+/// Table II's obstacle sizes, velocities up to 0.2 m/s), and a fixed map cannot drift between
+/// training and the robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normaliser {
+    /// Subtracted from each state element.
+    pub offset: Vec<f32>,
+    /// Multiplies each centred element.
+    pub inv_scale: Vec<f32>,
+}
+
+impl Default for Normaliser {
+    fn default() -> Self {
+        let mut offset = vec![0.0; STATE_DIM];
+        let mut inv_scale = vec![1.0; STATE_DIM];
+        // Target (0..3): up to ~2 m away. Bases (3..15): ~0.3-0.7 m around the MP, and 0.26 m
+        // below it. Obstacle (15..18): ~0.5-2 m away. Sizes: Table II's ranges. Previous action
+        // (20..28): +-0.2 m/s.
+        for v in inv_scale[0..3].iter_mut() {
+            *v = 1.0;
+        }
+        for v in inv_scale[3..15].iter_mut() {
+            *v = 1.0 / 0.4;
+        }
+        for v in inv_scale[15..18].iter_mut() {
+            *v = 1.0;
+        }
+        offset[18] = 0.325;
+        inv_scale[18] = 1.0 / 0.075;
+        offset[19] = 0.6;
+        inv_scale[19] = 1.0 / 0.4;
+        for v in inv_scale[20..28].iter_mut() {
+            *v = 1.0 / 0.2;
+        }
+        Self { offset, inv_scale }
+    }
+}
+
+impl Normaliser {
+    /// Normalises one state.
+    pub fn apply(&self, s: &[f32]) -> Vec<f32> {
+        s.iter()
+            .zip(&self.offset)
+            .zip(&self.inv_scale)
+            .map(|((x, o), k)| (x - o) * k)
+            .collect()
+    }
+}
+
+/// The attention's re-weighting keeps the mean scale of the inputs: `x * (28 * softmax(.))`
+/// (a softmax over 28 elements averages 1/28).
+pub const ATTENTION_GAIN: f32 = STATE_DIM as f32;
+
+/// Everything the deterministic policy needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyWeights {
+    /// Input normalisation.
+    pub normaliser: Normaliser,
+    /// Attention module, first layer (28 -> hidden), ReLU.
+    pub attention_1: Dense,
+    /// Attention module, second layer (hidden -> 28), then softmax.
+    pub attention_2: Dense,
+    /// Feature extractor, each followed by ReLU (128, 256, 256).
+    pub features: Vec<Dense>,
+    /// SAC head's mean (256 -> 8), then tanh.
+    pub mean: Dense,
+    /// Scale from tanh's [-1, 1] to m/s (the base speed limit).
+    pub action_scale_mps: f32,
+}
+
+impl PolicyWeights {
+    /// Checks shapes and numbers: the graph must take 28 numbers and give 8.
+    pub fn check(&self) -> Result<(), String> {
+        if self.normaliser.offset.len() != STATE_DIM || self.normaliser.inv_scale.len() != STATE_DIM
+        {
+            return Err("normaliser must have 28 offsets and scales".into());
+        }
+        self.attention_1.check("attention_1")?;
+        self.attention_2.check("attention_2")?;
+        if self.attention_1.d_in != STATE_DIM
+            || self.attention_2.d_in != self.attention_1.d_out
+            || self.attention_2.d_out != STATE_DIM
+        {
+            return Err("attention module must map 28 -> hidden -> 28".into());
+        }
+        let mut width = STATE_DIM;
+        for (k, l) in self.features.iter().enumerate() {
+            l.check(&format!("features[{k}]"))?;
+            if l.d_in != width {
+                return Err(format!(
+                    "features[{k}] takes {} inputs, not {width}",
+                    l.d_in
+                ));
+            }
+            width = l.d_out;
+        }
+        self.mean.check("mean")?;
+        if self.mean.d_in != width || self.mean.d_out != ACTION_DIM {
+            return Err(format!("mean head must map {width} -> 8"));
+        }
+        if !(self.action_scale_mps.is_finite() && self.action_scale_mps > 0.0) {
+            return Err("action scale must be finite and positive".into());
+        }
+        Ok(())
+    }
+
+    /// The deterministic action (m/s) for one raw state (metres, F_M): the reference that the
+    /// ONNX graph must reproduce.
+    pub fn forward(&self, state: &[f32; STATE_DIM]) -> [f32; ACTION_DIM] {
+        let x = self.normaliser.apply(state);
+        let h = relu(self.attention_1.apply(&x));
+        let logits = self.attention_2.apply(&h);
+        let w = softmax(&logits);
+        let mut z: Vec<f32> = x
+            .iter()
+            .zip(&w)
+            .map(|(xi, wi)| xi * (wi * ATTENTION_GAIN))
+            .collect();
+        for l in &self.features {
+            z = relu(l.apply(&z));
+        }
+        let m = self.mean.apply(&z);
+        std::array::from_fn(|k| m[k].tanh() * self.action_scale_mps)
+    }
+}
+
+fn relu(mut v: Vec<f32>) -> Vec<f32> {
+    for x in v.iter_mut() {
+        *x = x.max(0.0);
+    }
+    v
+}
+
+fn softmax(v: &[f32]) -> Vec<f32> {
+    let m = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f32> = v.iter().map(|x| (x - m).exp()).collect();
+    let s: f32 = e.iter().sum();
+    e.iter().map(|x| x / s).collect()
+}

@@ -1,0 +1,118 @@
+//! The committed learned policy (`models/oac.onnx`): its evaluation success rate must not drop
+//! (a change to the sim or the state that breaks the policy fails here), and it avoids the
+//! obstacles of the shipped and of unlisted scenarios inside the full coordinator (TTC + SAC +
+//! fusion), with tract running the ONNX file as on the robot.
+
+use std::path::{Path, PathBuf};
+
+use cdpr_coordinator::in_process::run_with;
+use cdpr_policy::{SacController, SacPolicy};
+use cdpr_proto::params::Params;
+use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
+use cdpr_sim::run::Summary;
+use cdpr_tests::{inline, offset_low, shipped};
+use cdpr_train::env::EnvConfig;
+use cdpr_train::eval::{ApfController, BatchPolicy, PolicyController, evaluate};
+use cdpr_train::trainer::TrainConfig;
+
+fn model() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/oac.onnx")
+}
+
+struct Tract(SacPolicy);
+
+impl BatchPolicy for Tract {
+    fn act_batch(&mut self, obs: &[[f32; STATE_DIM]]) -> Vec<[f32; ACTION_DIM]> {
+        self.0.act_batch(obs).expect("inference")
+    }
+}
+
+fn env_config(p: &SacPolicy) -> EnvConfig {
+    let json = p
+        .training_config()
+        .expect("the model records its training configuration");
+    serde_json::from_str::<TrainConfig>(json)
+        .expect("a TrainConfig")
+        .env
+}
+
+/// 200 seeded episodes that neither training nor its evaluations used.
+#[test]
+#[ignore = "needs a committed models/oac.onnx that reaches 0.95 (issue 4 is open)"]
+fn the_committed_policy_keeps_its_success_rate() {
+    let policy = SacPolicy::load(&model()).expect("models/oac.onnx loads");
+    let cfg = env_config(&policy);
+    let params = Params::default();
+    let mut sac = PolicyController {
+        decision_periods: policy.decision_periods(),
+        policy: Tract(policy),
+        name: "sac".into(),
+    };
+    let (report, _) = evaluate(&mut sac, &cfg, &params, 200, 20_261_214, 50, |_, _| {});
+    eprintln!("sac: {report:?}");
+    assert!(
+        report.success_rate >= 0.95,
+        "success rate {} < 0.95: {report:#?}",
+        report.success_rate
+    );
+    let (apf, _) = evaluate(
+        &mut ApfController::new(&params),
+        &cfg,
+        &params,
+        200,
+        20_261_214,
+        50,
+        |_, _| {},
+    );
+    eprintln!("apf: {apf:?}");
+    assert!(
+        report.success_rate > apf.success_rate,
+        "sac {report:?} vs apf {apf:?}"
+    );
+}
+
+fn with_sac(s: &cdpr_proto::scenario::Scenario) -> Summary {
+    let c = SacController::load(&model(), s.params.robot.v_max_mps).expect("model loads");
+    run_with(s, Some(Box::new(c)), false, |_| {})
+        .unwrap()
+        .summary
+}
+
+#[test]
+#[ignore = "needs a committed models/oac.onnx (issue 4 is open)"]
+fn sac_passes_over_the_low_obstacle_and_around_the_high_one() {
+    let low = with_sac(&shipped("low-obstacle"));
+    assert_eq!(low.total_collisions(), 0, "{low:#?}");
+    assert!(low.reached_goal, "{low:#?}");
+    assert!(low.mp_passed_over_obstacle, "{low:#?}");
+    let high = with_sac(&shipped("high-obstacle"));
+    assert_eq!(high.total_collisions(), 0, "{high:#?}");
+    assert!(high.reached_goal, "{high:#?}");
+    assert!(!high.mp_passed_over_obstacle, "{high:#?}");
+}
+
+#[test]
+#[ignore = "needs a committed models/oac.onnx (issue 4 is open)"]
+fn sac_avoids_obstacles_in_unlisted_scenarios() {
+    let offset_low = offset_low();
+    let diagonal_tall = inline(
+        r#"
+name = "diagonal-tall"
+duration_s = 90.0
+[initial]
+mp_xy = [0.0, 0.0]
+[trajectory]
+waypoints = [[0.0, 0.0], [2.5, 2.5]]
+speed_mps = 0.06
+[[obstacles]]
+diameter_m = 0.36
+height_m = 0.7
+path = [{ t_s = 0.0, xy = [2.2, 0.4] }, { t_s = 8.0, xy = [1.3, 1.25] }]
+"#,
+    );
+    for s in [offset_low, diagonal_tall] {
+        let out = with_sac(&s);
+        assert_eq!(out.total_collisions(), 0, "{}: {out:#?}", s.name);
+        assert!(out.reached_goal, "{}: {out:#?}", s.name);
+    }
+}

@@ -1,0 +1,321 @@
+//! The SAC networks of Section III-C in burn: the policy (attention module, feature extractor
+//! 128-256-256, SAC head) and the Q critics. Inputs are normalised states
+//! ([`cdpr_policy::Normaliser`]); actions inside the learner are tanh's [-1, 1] (times
+//! [`cdpr_policy::PolicyWeights::action_scale_mps`] on the robot).
+
+use burn::module::{Module, Param};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::{relu, softmax, softplus};
+use burn::tensor::{Device, Tensor, TensorData};
+use cdpr_policy::{ATTENTION_GAIN, Dense, Normaliser, PolicyWeights};
+use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
+use serde::{Deserialize, Serialize};
+
+/// Widths of the networks. The paper gives the feature extractor (128-256-256); the attention
+/// module's hidden width is ours (SPEC 10.6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetConfig {
+    /// Hidden width of the attention module's first layer.
+    pub attention_hidden: usize,
+    /// Feature extractor widths (policy and critics).
+    pub features: Vec<usize>,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        Self {
+            attention_hidden: 64,
+            features: vec![128, 256, 256],
+        }
+    }
+}
+
+/// log-std bounds of the Gaussian head (the usual SAC choice).
+pub const LOG_STD_MIN: f32 = -20.0;
+/// Upper log-std bound.
+pub const LOG_STD_MAX: f32 = 2.0;
+
+/// The policy network.
+#[derive(Module, Debug)]
+pub struct Actor {
+    attention_1: Linear,
+    attention_2: Linear,
+    features: Vec<Linear>,
+    mean: Linear,
+    log_std: Linear,
+}
+
+/// A Q network on (normalised state, action in [-1, 1]).
+#[derive(Module, Debug)]
+pub struct Critic {
+    features: Vec<Linear>,
+    q: Linear,
+}
+
+/// The two critics of SAC (clipped double Q).
+#[derive(Module, Debug)]
+pub struct Critics {
+    /// First Q.
+    pub q1: Critic,
+    /// Second Q.
+    pub q2: Critic,
+}
+
+fn mlp(d_in: usize, widths: &[usize], device: &Device) -> Vec<Linear> {
+    let mut d = d_in;
+    widths
+        .iter()
+        .map(|&w| {
+            let l = LinearConfig::new(d, w).init(device);
+            d = w;
+            l
+        })
+        .collect()
+}
+
+fn run_mlp(layers: &[Linear], mut x: Tensor<2>) -> Tensor<2> {
+    for l in layers {
+        x = relu(l.forward(x));
+    }
+    x
+}
+
+impl Actor {
+    /// A freshly initialised policy.
+    pub fn new(cfg: &NetConfig, device: &Device) -> Self {
+        let last = *cfg.features.last().expect("at least one feature layer");
+        Self {
+            attention_1: LinearConfig::new(STATE_DIM, cfg.attention_hidden).init(device),
+            attention_2: LinearConfig::new(cfg.attention_hidden, STATE_DIM).init(device),
+            features: mlp(STATE_DIM, &cfg.features, device),
+            mean: LinearConfig::new(last, ACTION_DIM).init(device),
+            log_std: LinearConfig::new(last, ACTION_DIM).init(device),
+        }
+    }
+
+    /// Mean and log-std of the pre-tanh Gaussian for normalised states `[N, 28]`.
+    pub fn forward(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let h = relu(self.attention_1.forward(x.clone()));
+        let w = softmax(self.attention_2.forward(h), 1).mul_scalar(ATTENTION_GAIN);
+        let z = run_mlp(&self.features, x.mul(w));
+        let mean = self.mean.forward(z.clone());
+        let log_std = self.log_std.forward(z).clamp(LOG_STD_MIN, LOG_STD_MAX);
+        (mean, log_std)
+    }
+
+    /// A reparameterised sample `a = tanh(mean + std * eps)` and its log-probability `[N, 1]`
+    /// (the tanh change of variables in its stable form
+    /// `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`).
+    pub fn sample(&self, x: Tensor<2>, eps: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let (mean, log_std) = self.forward(x);
+        let u = mean.add(log_std.clone().exp().mul(eps.clone()));
+        let a = u.clone().tanh();
+        let half_log_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
+        let gauss = eps
+            .square()
+            .mul_scalar(-0.5)
+            .sub(log_std)
+            .sub_scalar(half_log_2pi);
+        let squash = softplus(u.clone().mul_scalar(-2.0), 1.0)
+            .add(u)
+            .neg()
+            .add_scalar(std::f32::consts::LN_2)
+            .mul_scalar(2.0);
+        let logp = gauss.sub(squash).sum_dim(1);
+        (a, logp)
+    }
+
+    /// The deterministic action `tanh(mean)` in [-1, 1].
+    pub fn deterministic(&self, x: Tensor<2>) -> Tensor<2> {
+        self.forward(x).0.tanh()
+    }
+
+    /// The deterministic policy as plain numbers, for export.
+    pub fn to_weights(&self, normaliser: &Normaliser, action_scale_mps: f32) -> PolicyWeights {
+        PolicyWeights {
+            normaliser: normaliser.clone(),
+            attention_1: dense(&self.attention_1),
+            attention_2: dense(&self.attention_2),
+            features: self.features.iter().map(dense).collect(),
+            mean: dense(&self.mean),
+            action_scale_mps,
+        }
+    }
+
+    /// Every layer, in a fixed order (checkpoints).
+    pub fn layers(&self) -> Vec<&Linear> {
+        let mut v = vec![&self.attention_1, &self.attention_2];
+        v.extend(self.features.iter());
+        v.push(&self.mean);
+        v.push(&self.log_std);
+        v
+    }
+
+    /// Every layer, mutable, in [`Actor::layers`] order.
+    pub fn layers_mut(&mut self) -> Vec<&mut Linear> {
+        let mut v = vec![&mut self.attention_1, &mut self.attention_2];
+        v.extend(self.features.iter_mut());
+        v.push(&mut self.mean);
+        v.push(&mut self.log_std);
+        v
+    }
+}
+
+impl Critic {
+    /// A freshly initialised Q network.
+    pub fn new(cfg: &NetConfig, device: &Device) -> Self {
+        let last = *cfg.features.last().expect("at least one feature layer");
+        Self {
+            features: mlp(STATE_DIM + ACTION_DIM, &cfg.features, device),
+            q: LinearConfig::new(last, 1).init(device),
+        }
+    }
+
+    /// Q for normalised states `[N, 28]` and actions `[N, 8]`: `[N, 1]`.
+    pub fn forward(&self, x: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
+        let z = run_mlp(&self.features, Tensor::cat(vec![x, a], 1));
+        self.q.forward(z)
+    }
+
+    fn layers(&self) -> Vec<&Linear> {
+        let mut v: Vec<&Linear> = self.features.iter().collect();
+        v.push(&self.q);
+        v
+    }
+
+    fn layers_mut(&mut self) -> Vec<&mut Linear> {
+        let mut v: Vec<&mut Linear> = self.features.iter_mut().collect();
+        v.push(&mut self.q);
+        v
+    }
+}
+
+impl Critics {
+    /// Two freshly initialised Q networks.
+    pub fn new(cfg: &NetConfig, device: &Device) -> Self {
+        Self {
+            q1: Critic::new(cfg, device),
+            q2: Critic::new(cfg, device),
+        }
+    }
+
+    /// Every layer, in a fixed order (checkpoints, Polyak averaging).
+    pub fn layers(&self) -> Vec<&Linear> {
+        let mut v = self.q1.layers();
+        v.extend(self.q2.layers());
+        v
+    }
+
+    /// Every layer, mutable, in [`Critics::layers`] order.
+    pub fn layers_mut(&mut self) -> Vec<&mut Linear> {
+        let mut v = self.q1.layers_mut();
+        v.extend(self.q2.layers_mut());
+        v
+    }
+}
+
+/// One layer's numbers.
+pub fn dense(l: &Linear) -> Dense {
+    let w = l.weight.val();
+    let [d_in, d_out] = w.dims();
+    let b = match &l.bias {
+        Some(b) => to_vec(b.val()),
+        None => vec![0.0; d_out],
+    };
+    Dense {
+        d_in,
+        d_out,
+        w: to_vec(w),
+        b,
+    }
+}
+
+/// Puts `d`'s numbers into `l` (same shape), keeping the parameters' identities so that an
+/// optimizer's state still matches.
+pub fn load_dense(l: &mut Linear, d: &Dense, device: &Device) -> Result<(), String> {
+    let [d_in, d_out] = l.weight.val().dims();
+    if d.d_in != d_in || d.d_out != d_out {
+        return Err(format!(
+            "layer is {d_in}x{d_out}, checkpoint has {}x{}",
+            d.d_in, d.d_out
+        ));
+    }
+    d.check("checkpoint")?;
+    let w = Tensor::<2>::from_data(TensorData::new(d.w.clone(), [d_in, d_out]), device);
+    l.weight = Param::initialized(l.weight.id, w.require_grad_if(device));
+    if let Some(b) = &l.bias {
+        let t = Tensor::<1>::from_data(TensorData::new(d.b.clone(), [d_out]), device);
+        l.bias = Some(Param::initialized(b.id, t.require_grad_if(device)));
+    }
+    Ok(())
+}
+
+trait RequireGradIf {
+    fn require_grad_if(self, device: &Device) -> Self;
+}
+
+impl<const D: usize> RequireGradIf for Tensor<D> {
+    fn require_grad_if(self, device: &Device) -> Self {
+        if device.is_autodiff() {
+            self.require_grad()
+        } else {
+            self
+        }
+    }
+}
+
+/// Re-initialises `layers` from `rng` the way PyTorch initialises `nn.Linear` (weights and
+/// biases uniform in +-1/sqrt(fan_in)), so that a seed alone fixes the networks whatever else
+/// uses burn's global generator.
+pub fn reinit(layers: Vec<&mut Linear>, rng: &mut impl rand::Rng, device: &Device) {
+    for l in layers {
+        let [d_in, d_out] = l.weight.val().dims();
+        let bound = 1.0 / (d_in as f32).sqrt();
+        let d = Dense {
+            d_in,
+            d_out,
+            w: (0..d_in * d_out)
+                .map(|_| rng.random_range(-bound..bound))
+                .collect(),
+            b: (0..d_out)
+                .map(|_| rng.random_range(-bound..bound))
+                .collect(),
+        };
+        load_dense(l, &d, device).expect("same shape");
+    }
+}
+
+/// `target <- tau * online + (1 - tau) * target`, layer by layer (Polyak averaging). `target`
+/// lives without autodiff.
+pub fn polyak(target: &mut [&mut Linear], online: &[&Linear], tau: f32) {
+    assert_eq!(target.len(), online.len(), "same architecture");
+    for (t, o) in target.iter_mut().zip(online) {
+        let ow = o.weight.val().without_autodiff();
+        let tw = t.weight.val();
+        t.weight = Param::initialized(
+            t.weight.id,
+            tw.mul_scalar(1.0 - tau).add(ow.mul_scalar(tau)),
+        );
+        if let (Some(tb), Some(ob)) = (&t.bias, &o.bias) {
+            let v = tb
+                .val()
+                .mul_scalar(1.0 - tau)
+                .add(ob.val().without_autodiff().mul_scalar(tau));
+            t.bias = Some(Param::initialized(tb.id, v));
+        }
+    }
+}
+
+/// A `[rows, cols]` tensor from row-major numbers.
+pub fn tensor2(v: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(v, [rows, cols]), device)
+}
+
+/// A tensor's numbers, row-major.
+pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("float tensor")
+}

@@ -1,0 +1,404 @@
+//! Soft Actor-Critic (Haarnoja et al. 2018, the paper's [29]) with burn: two Q critics and their
+//! Polyak-averaged targets, clipped double-Q, automatic entropy temperature, a uniform replay
+//! buffer. Single-threaded and seeded: the same seed and data give the same networks.
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use cdpr_policy::Normaliser;
+use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::nets::{Actor, Critics, NetConfig, polyak, reinit, tensor2, to_vec};
+
+/// The learner's hyper-parameters (the paper gives none; SPEC 10.6). Defaults follow
+/// stable-baselines3's SAC, with the reward scaled so that Q stays O(10-100).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacConfig {
+    /// Network widths.
+    pub net: NetConfig,
+    /// Discount per decision (Table I: 0.99).
+    pub gamma: f32,
+    /// Polyak factor of the target critics.
+    pub tau: f32,
+    /// Adam learning rate of the policy and the critics.
+    pub lr: f64,
+    /// Adam learning rate of the entropy temperature.
+    pub alpha_lr: f64,
+    /// Initial entropy temperature.
+    pub alpha_init: f32,
+    /// Target entropy (the usual `-dim(action)`).
+    pub target_entropy: f32,
+    /// Minibatch size.
+    pub batch: usize,
+    /// Replay capacity, transitions.
+    pub replay_capacity: usize,
+    /// Rewards are multiplied by this inside the learner (Table I's weights give rewards of
+    /// -10 to -1000 per decision).
+    pub reward_scale: f32,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            net: NetConfig::default(),
+            gamma: 0.99,
+            tau: 0.005,
+            lr: 3e-4,
+            alpha_lr: 3e-4,
+            alpha_init: 0.1,
+            target_entropy: -(ACTION_DIM as f32),
+            batch: 256,
+            replay_capacity: 1_000_000,
+            reward_scale: 0.02,
+        }
+    }
+}
+
+/// One transition, states normalised.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Transition {
+    /// Normalised state.
+    pub s: [f32; STATE_DIM],
+    /// Action in [-1, 1].
+    pub a: [f32; ACTION_DIM],
+    /// Reward, Table I's units.
+    pub r: f32,
+    /// Normalised next state.
+    pub s2: [f32; STATE_DIM],
+    /// 1 if the next state is terminal (no bootstrap), else 0.
+    pub done: f32,
+}
+
+/// A ring buffer of transitions, stored column by column for cheap batching.
+pub struct Replay {
+    capacity: usize,
+    len: usize,
+    next: usize,
+    s: Vec<f32>,
+    a: Vec<f32>,
+    r: Vec<f32>,
+    s2: Vec<f32>,
+    done: Vec<f32>,
+}
+
+impl Replay {
+    /// An empty buffer for `capacity` transitions.
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            capacity,
+            len: 0,
+            next: 0,
+            s: vec![0.0; capacity * STATE_DIM],
+            a: vec![0.0; capacity * ACTION_DIM],
+            r: vec![0.0; capacity],
+            s2: vec![0.0; capacity * STATE_DIM],
+            done: vec![0.0; capacity],
+        }
+    }
+
+    /// Transitions held.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether it holds none.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Adds one, overwriting the oldest when full.
+    pub fn push(&mut self, t: &Transition) {
+        let k = self.next;
+        self.s[k * STATE_DIM..(k + 1) * STATE_DIM].copy_from_slice(&t.s);
+        self.a[k * ACTION_DIM..(k + 1) * ACTION_DIM].copy_from_slice(&t.a);
+        self.r[k] = t.r;
+        self.s2[k * STATE_DIM..(k + 1) * STATE_DIM].copy_from_slice(&t.s2);
+        self.done[k] = t.done;
+        self.next = (k + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    fn gather(&self, idx: &[usize]) -> Batch {
+        let mut b = Batch {
+            n: idx.len(),
+            s: Vec::with_capacity(idx.len() * STATE_DIM),
+            a: Vec::with_capacity(idx.len() * ACTION_DIM),
+            r: Vec::with_capacity(idx.len()),
+            s2: Vec::with_capacity(idx.len() * STATE_DIM),
+            done: Vec::with_capacity(idx.len()),
+        };
+        for &k in idx {
+            b.s.extend_from_slice(&self.s[k * STATE_DIM..(k + 1) * STATE_DIM]);
+            b.a.extend_from_slice(&self.a[k * ACTION_DIM..(k + 1) * ACTION_DIM]);
+            b.r.push(self.r[k]);
+            b.s2.extend_from_slice(&self.s2[k * STATE_DIM..(k + 1) * STATE_DIM]);
+            b.done.push(self.done[k]);
+        }
+        b
+    }
+}
+
+struct Batch {
+    n: usize,
+    s: Vec<f32>,
+    a: Vec<f32>,
+    r: Vec<f32>,
+    s2: Vec<f32>,
+    done: Vec<f32>,
+}
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// Mean squared Bellman error of the two critics (scaled rewards).
+    pub critic_loss: f32,
+    /// Policy loss `E[alpha log pi - min Q]`.
+    pub actor_loss: f32,
+    /// Entropy temperature after the update.
+    pub alpha: f32,
+    /// Mean log-probability of the sampled actions.
+    pub log_prob: f32,
+    /// Mean Q of the batch.
+    pub q_mean: f32,
+}
+
+impl UpdateStats {
+    /// Whether every figure is finite.
+    pub fn finite(&self) -> bool {
+        [
+            self.critic_loss,
+            self.actor_loss,
+            self.alpha,
+            self.log_prob,
+            self.q_mean,
+        ]
+        .iter()
+        .all(|v| v.is_finite())
+    }
+}
+
+/// Adam for one scalar (the entropy temperature's log).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ScalarAdam {
+    m: f64,
+    v: f64,
+    t: u64,
+}
+
+impl ScalarAdam {
+    /// The step for gradient `g` at learning rate `lr` (betas 0.9, 0.999, eps 1e-8).
+    pub fn step(&mut self, g: f64, lr: f64) -> f64 {
+        self.t += 1;
+        self.m = 0.9 * self.m + 0.1 * g;
+        self.v = 0.999 * self.v + 0.001 * g * g;
+        let mh = self.m / (1.0 - 0.9f64.powi(self.t as i32));
+        let vh = self.v / (1.0 - 0.999f64.powi(self.t as i32));
+        -lr * mh / (vh.sqrt() + 1e-8)
+    }
+}
+
+/// The SAC learner.
+pub struct Sac {
+    /// Hyper-parameters.
+    pub cfg: SacConfig,
+    /// The input normalisation (fixed).
+    pub normaliser: Normaliser,
+    device: Device,
+    inner: Device,
+    /// The policy (autodiff device).
+    pub actor: Actor,
+    /// The critics (autodiff device).
+    pub critics: Critics,
+    /// The target critics (no autodiff).
+    pub target: Critics,
+    actor_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    /// log of the entropy temperature.
+    pub log_alpha: f64,
+    alpha_opt: ScalarAdam,
+    rng: ChaCha8Rng,
+    /// Updates done.
+    pub updates: u64,
+}
+
+impl Sac {
+    /// A learner with fresh networks from `seed`.
+    pub fn new(cfg: SacConfig, seed: u64) -> Self {
+        let inner = Device::flex();
+        inner.seed(seed);
+        let device = inner.clone().autodiff();
+        let mut init = ChaCha8Rng::seed_from_u64(seed);
+        let mut actor = Actor::new(&cfg.net, &device);
+        reinit(actor.layers_mut(), &mut init, &device);
+        let mut critics = Critics::new(&cfg.net, &device);
+        reinit(critics.layers_mut(), &mut init, &device);
+        let target = critics.valid();
+        let adam = AdamConfig::new().with_epsilon(1e-8);
+        Self {
+            log_alpha: f64::from(cfg.alpha_init).ln(),
+            cfg,
+            normaliser: Normaliser::default(),
+            device,
+            inner,
+            actor,
+            critics,
+            target,
+            actor_opt: adam.init(),
+            critic_opt: adam.init(),
+            alpha_opt: ScalarAdam::default(),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5AC),
+            updates: 0,
+        }
+    }
+
+    /// The device without autodiff (inference).
+    pub fn inference_device(&self) -> &Device {
+        &self.inner
+    }
+
+    /// The autodiff device.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// The entropy temperature.
+    pub fn alpha(&self) -> f32 {
+        self.log_alpha.exp() as f32
+    }
+
+    /// Normalises raw states (metres) into a flat row-major vector.
+    pub fn normalise(&self, states: &[[f32; STATE_DIM]]) -> Vec<[f32; STATE_DIM]> {
+        states
+            .iter()
+            .map(|s| {
+                let v = self.normaliser.apply(s);
+                std::array::from_fn(|k| v[k])
+            })
+            .collect()
+    }
+
+    fn gaussian(&mut self, n: usize) -> Vec<f32> {
+        (0..n * ACTION_DIM)
+            .map(|_| self.rng.sample::<f32, _>(StandardNormal))
+            .collect()
+    }
+
+    /// Actions in [-1, 1] for normalised states: sampled (exploration) or the mean.
+    pub fn act(
+        &mut self,
+        states: &[[f32; STATE_DIM]],
+        deterministic: bool,
+    ) -> Vec<[f32; ACTION_DIM]> {
+        let n = states.len();
+        let flat: Vec<f32> = states.iter().flatten().copied().collect();
+        let actor = self.actor.valid();
+        let x = tensor2(flat, n, STATE_DIM, &self.inner);
+        let a = if deterministic {
+            actor.deterministic(x)
+        } else {
+            let eps = tensor2(self.gaussian(n), n, ACTION_DIM, &self.inner);
+            actor.sample(x, eps).0
+        };
+        let v = to_vec(a);
+        v.chunks(ACTION_DIM)
+            .map(|c| std::array::from_fn(|k| c[k]))
+            .collect()
+    }
+
+    /// Uniformly random actions in [-1, 1] (the warm-up before learning starts).
+    pub fn random_actions(&mut self, n: usize) -> Vec<[f32; ACTION_DIM]> {
+        (0..n)
+            .map(|_| std::array::from_fn(|_| self.rng.random_range(-1.0f32..1.0)))
+            .collect()
+    }
+
+    /// One gradient step of the critics, the policy and the temperature, and the Polyak update,
+    /// on a minibatch drawn from `replay`.
+    pub fn update(&mut self, replay: &Replay) -> UpdateStats {
+        let n = self.cfg.batch.min(replay.len());
+        let idx: Vec<usize> = (0..n)
+            .map(|_| self.rng.random_range(0..replay.len()))
+            .collect();
+        let b = replay.gather(&idx);
+        self.update_on(b)
+    }
+
+    fn update_on(&mut self, b: Batch) -> UpdateStats {
+        let n = b.n;
+        let cfg = self.cfg.clone();
+        let alpha = self.alpha();
+        let (dev, inner) = (self.device.clone(), self.inner.clone());
+
+        // Bellman target, without gradients: y = s r + gamma (1 - d) (min Q'(s', a') - alpha log pi(a'|s')).
+        let s2 = tensor2(b.s2, n, STATE_DIM, &inner);
+        let eps2 = tensor2(self.gaussian(n), n, ACTION_DIM, &inner);
+        let (a2, logp2) = self.actor.valid().sample(s2.clone(), eps2);
+        let q_next = self
+            .target
+            .q1
+            .forward(s2.clone(), a2.clone())
+            .min_pair(self.target.q2.forward(s2, a2))
+            .sub(logp2.mul_scalar(alpha));
+        let r = tensor2(b.r, n, 1, &inner).mul_scalar(cfg.reward_scale);
+        let not_done = tensor2(b.done, n, 1, &inner).neg().add_scalar(1.0);
+        let y = r.add(not_done.mul(q_next).mul_scalar(cfg.gamma));
+        let y = y.autodiff();
+
+        // Critics.
+        let s = tensor2(b.s, n, STATE_DIM, &dev);
+        let a = tensor2(b.a, n, ACTION_DIM, &dev);
+        let q1 = self.critics.q1.forward(s.clone(), a.clone());
+        let q2 = self.critics.q2.forward(s.clone(), a);
+        let q_mean = to_vec(q1.clone().mean())[0];
+        let critic_loss = q1
+            .sub(y.clone())
+            .square()
+            .mean()
+            .add(q2.sub(y).square().mean())
+            .mul_scalar(0.5);
+        let critic_loss_v = to_vec(critic_loss.clone())[0];
+        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
+        self.critics = self.critic_opt.step(cfg.lr, self.critics.clone(), grads);
+
+        // Policy, against the updated critics held constant.
+        let eps = tensor2(self.gaussian(n), n, ACTION_DIM, &dev);
+        let (a_new, logp) = self.actor.sample(s.clone(), eps);
+        let frozen = self.critics.valid();
+        let q_pi = frozen
+            .q1
+            .forward(s.clone(), a_new.clone())
+            .min_pair(frozen.q2.forward(s, a_new));
+        let actor_loss = logp.clone().mul_scalar(alpha).sub(q_pi).mean();
+        let actor_loss_v = to_vec(actor_loss.clone())[0];
+        let log_prob = to_vec(logp.without_autodiff().mean())[0];
+        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+        self.actor = self.actor_opt.step(cfg.lr, self.actor.clone(), grads);
+
+        // Temperature: J(log alpha) = -log alpha * (log pi + target entropy).
+        let g = -(f64::from(log_prob) + f64::from(cfg.target_entropy));
+        self.log_alpha += self.alpha_opt.step(g, cfg.alpha_lr);
+
+        // Targets.
+        let online = self.critics.layers();
+        polyak(&mut self.target.layers_mut(), &online, cfg.tau);
+        self.updates += 1;
+        UpdateStats {
+            critic_loss: critic_loss_v,
+            actor_loss: actor_loss_v,
+            alpha: self.alpha(),
+            log_prob,
+            q_mean,
+        }
+    }
+
+    /// Tensor of normalised states on the inference device (tests).
+    pub fn states_tensor(&self, states: &[[f32; STATE_DIM]]) -> Tensor<2> {
+        let flat: Vec<f32> = states.iter().flatten().copied().collect();
+        tensor2(flat, states.len(), STATE_DIM, &self.inner)
+    }
+}

@@ -1,0 +1,651 @@
+//! The training loop: several environments stepped together, SAC updates at a fixed ratio,
+//! the two-stage reward shaping of Section IV-C (stage 1 on r1 until the MP reaches its
+//! targets, then r2) or the one-stage reference (r2 only), periodic evaluation on fixed seeds,
+//! checkpoints that survive an interrupted run, and a progress line.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use cdpr_policy::{Dense, PolicyWeights};
+use cdpr_proto::params::Params;
+use cdpr_sim::oac::{ACTION_DIM, RewardStage, STATE_DIM};
+use serde::{Deserialize, Serialize};
+
+use crate::env::{Env, EnvConfig, EpisodeStats};
+use crate::eval::{BatchPolicy, EvalReport, PolicyController, evaluate};
+use crate::nets::{Actor, dense, load_dense};
+use crate::sac::{Replay, Sac, SacConfig, Transition, UpdateStats};
+
+/// Everything a training run is made of. Serialised into the checkpoint, the model's JSON and
+/// the ONNX metadata.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seed of the networks, the exploration and the training episodes.
+    pub seed: u64,
+    /// 2: stage 1 on r1 then stage 2 on r2; 1: r2 only (the reference).
+    pub stages: u8,
+    /// Environments stepped together.
+    pub envs: usize,
+    /// Transitions of uniformly random actions before learning starts.
+    pub warmup_transitions: usize,
+    /// Gradient updates per step of all environments (update-to-data ratio = this / `envs`).
+    pub updates_per_step: usize,
+    /// Stop after this many updates.
+    pub max_updates: u64,
+    /// Stop after this much wall time, s.
+    pub max_wall_s: f64,
+    /// Stage 1 ends when this share of the last `stage_window` training episodes reached.
+    pub stage1_reach_rate: f64,
+    /// Episodes of the moving windows (stage switch, progress figures).
+    pub stage_window: usize,
+    /// Stage 1 ends after this many updates at the latest.
+    pub stage1_max_updates: u64,
+    /// Evaluate the deterministic policy every this many updates.
+    pub eval_every_updates: u64,
+    /// Episodes of each evaluation.
+    pub eval_episodes: usize,
+    /// Seed of the evaluation episodes (kept apart from `cdpr eval`'s defaults).
+    pub eval_seed: u64,
+    /// Stop early once an evaluation (during stage 2) reaches this success rate.
+    pub stop_at_success: f64,
+    /// Write a checkpoint every this many updates.
+    pub checkpoint_every_updates: u64,
+    /// Progress line every this many seconds.
+    pub progress_every_s: f64,
+    /// Potential-based shaping `F = gamma Phi(s') - Phi(s)` with `Phi = -k d_target`,
+    /// `k = potential_per_m` (0: off). It leaves the optimal policy of r1 and r2 unchanged (Ng,
+    /// Harada and Russell 1999; `Phi = 0` at terminal states) but turns the slow target cost
+    /// into a progress signal: with `k = lambda_target / (1 - gamma)` = 1000 per metre, standing
+    /// still costs nothing and every metre towards the target earns 1000. Reported returns are
+    /// always the unshaped r1/r2.
+    pub potential_per_m: f64,
+    /// The potential's distance is the shortest way to the target around the obstacle's
+    /// cylinder inflated by this margin (roughly the formation's half width), not the straight
+    /// line: a straight-line potential rewards driving into the obstacle and leaves a local
+    /// optimum in front of it. Any potential keeps the optimal policy; this one is not deceptive.
+    pub potential_margin_m: f64,
+    /// The episodes.
+    pub env: EnvConfig,
+    /// The learner.
+    pub sac: SacConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            stages: 2,
+            envs: 8,
+            warmup_transitions: 5_000,
+            updates_per_step: 2,
+            max_updates: 200_000,
+            max_wall_s: 3_600.0,
+            stage1_reach_rate: 0.8,
+            stage_window: 100,
+            stage1_max_updates: 40_000,
+            eval_every_updates: 5_000,
+            eval_episodes: 100,
+            eval_seed: 7_000_001,
+            stop_at_success: 1.01,
+            checkpoint_every_updates: 5_000,
+            progress_every_s: 10.0,
+            potential_per_m: 1000.0,
+            potential_margin_m: 0.45,
+            env: EnvConfig::default(),
+            sac: SacConfig::default(),
+        }
+    }
+}
+
+/// One point of the training curve (Fig. 7).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// Training episodes finished.
+    pub episode: u64,
+    /// Updates done.
+    pub updates: u64,
+    /// Wall time since the start, s (summed over resumed runs).
+    pub wall_s: f64,
+    /// Stage in effect (1 or 2).
+    pub stage: u8,
+    /// Mean accumulated r2 of the last window of training episodes.
+    pub mean_return_r2: f64,
+    /// Mean accumulated reward of the stage in effect, same window.
+    pub mean_return_stage: f64,
+    /// Reach rate of the same window.
+    pub reach_rate: f64,
+    /// Success rate of the same window (stochastic policy).
+    pub success_rate: f64,
+}
+
+/// One evaluation during training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalPoint {
+    /// Training episodes finished.
+    pub episode: u64,
+    /// Updates done.
+    pub updates: u64,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// The figures.
+    pub report: EvalReport,
+}
+
+/// Everything needed to go on after an interruption (the replay buffer is refilled, not saved:
+/// it would be hundreds of MB; Adam's moments restart too).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// The run's configuration.
+    pub config: TrainConfig,
+    /// Policy layers.
+    pub actor: Vec<Dense>,
+    /// Critic layers.
+    pub critics: Vec<Dense>,
+    /// Target critic layers.
+    pub target: Vec<Dense>,
+    /// log of the entropy temperature.
+    pub log_alpha: f64,
+    /// Updates done.
+    pub updates: u64,
+    /// Training episodes finished.
+    pub episodes: u64,
+    /// Transitions collected.
+    pub transitions: u64,
+    /// Stage in effect.
+    pub stage: u8,
+    /// Update at which stage 2 began, if it did.
+    pub stage2_from_update: Option<u64>,
+    /// Wall time so far, s.
+    pub wall_s: f64,
+    /// Training curve so far.
+    pub curve: Vec<CurvePoint>,
+    /// Evaluations so far.
+    pub evals: Vec<EvalPoint>,
+    /// Best evaluation success so far, and the update it came from.
+    pub best: Option<(f64, u64)>,
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainSummary {
+    /// The configuration.
+    pub config: TrainConfig,
+    /// Updates done.
+    pub updates: u64,
+    /// Training episodes.
+    pub episodes: u64,
+    /// Transitions collected.
+    pub transitions: u64,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// Update at which stage 2 began.
+    pub stage2_from_update: Option<u64>,
+    /// The exported policy's evaluation (the best one seen).
+    pub best_eval: Option<EvalPoint>,
+    /// Median time of one SAC update over the run, ms.
+    pub update_ms_median: Option<f64>,
+    /// Whether every loss stayed finite.
+    pub losses_finite: bool,
+    /// Training curve.
+    pub curve: Vec<CurvePoint>,
+    /// Evaluations.
+    pub evals: Vec<EvalPoint>,
+}
+
+/// The burn policy as a batch policy in m/s.
+pub struct BurnPolicy<'a> {
+    sac: &'a mut Sac,
+    scale: f32,
+}
+
+impl BatchPolicy for BurnPolicy<'_> {
+    fn act_batch(&mut self, obs: &[[f32; STATE_DIM]]) -> Vec<[f32; ACTION_DIM]> {
+        let x = self.sac.normalise(obs);
+        self.sac
+            .act(&x, true)
+            .into_iter()
+            .map(|a| a.map(|v| v * self.scale))
+            .collect()
+    }
+}
+
+/// Where a run writes: `<out>.ckpt.json` (checkpoint), `<out>.json` (summary), the ONNX at
+/// `<out>` (written by the caller from [`Trainer::best_weights`]).
+#[derive(Debug, Clone)]
+pub struct RunPaths {
+    /// Checkpoint file.
+    pub checkpoint: PathBuf,
+}
+
+impl RunPaths {
+    /// Paths next to the model file.
+    pub fn for_model(model: &Path) -> Self {
+        Self {
+            checkpoint: model.with_extension("ckpt.json"),
+        }
+    }
+}
+
+/// The training run.
+pub struct Trainer {
+    /// Configuration.
+    pub cfg: TrainConfig,
+    params: Params,
+    /// The learner.
+    pub sac: Sac,
+    replay: Replay,
+    envs: Vec<Env>,
+    stage: u8,
+    stage2_from_update: Option<u64>,
+    episodes: u64,
+    transitions: u64,
+    wall_before_s: f64,
+    window: VecDeque<EpisodeStats>,
+    curve: Vec<CurvePoint>,
+    evals: Vec<EvalPoint>,
+    best: Option<(f64, u64)>,
+    best_weights: Option<PolicyWeights>,
+    update_ms: Vec<f32>,
+    losses_finite: bool,
+    last_stats: UpdateStats,
+}
+
+fn stage_of(k: u8) -> RewardStage {
+    if k == 1 {
+        RewardStage::One
+    } else {
+        RewardStage::Two
+    }
+}
+
+impl Trainer {
+    /// A fresh run.
+    pub fn new(cfg: TrainConfig, params: Params) -> Self {
+        let stage = if cfg.stages >= 2 { 1 } else { 2 };
+        let envs = (0..cfg.envs)
+            .map(|k| {
+                Env::new(
+                    cfg.env.clone(),
+                    params.clone(),
+                    stage_of(stage),
+                    cfg.seed.wrapping_mul(1_000_003).wrapping_add(k as u64),
+                )
+            })
+            .collect();
+        Self {
+            sac: Sac::new(cfg.sac.clone(), cfg.seed),
+            replay: Replay::new(cfg.sac.replay_capacity),
+            envs,
+            stage,
+            stage2_from_update: None,
+            episodes: 0,
+            transitions: 0,
+            wall_before_s: 0.0,
+            window: VecDeque::new(),
+            curve: Vec::new(),
+            evals: Vec::new(),
+            best: None,
+            best_weights: None,
+            update_ms: Vec::new(),
+            losses_finite: true,
+            last_stats: UpdateStats::default(),
+            cfg,
+            params,
+        }
+    }
+
+    /// A run resumed from a checkpoint (its configuration wins; the replay buffer refills).
+    pub fn resume(ck: &Checkpoint, params: Params) -> Result<Self, String> {
+        let mut t = Self::new(ck.config.clone(), params);
+        let dev = t.sac.device().clone();
+        let inner = t.sac.inference_device().clone();
+        load_layers(t.sac.actor.layers_mut(), &ck.actor, &dev)?;
+        load_layers(t.sac.critics.layers_mut(), &ck.critics, &dev)?;
+        load_layers(t.sac.target.layers_mut(), &ck.target, &inner)?;
+        t.sac.log_alpha = ck.log_alpha;
+        t.sac.updates = ck.updates;
+        t.episodes = ck.episodes;
+        t.transitions = ck.transitions;
+        t.stage = ck.stage;
+        t.stage2_from_update = ck.stage2_from_update;
+        t.wall_before_s = ck.wall_s;
+        t.curve = ck.curve.clone();
+        t.evals = ck.evals.clone();
+        t.best = ck.best;
+        t.best_weights = Some(t.weights());
+        for e in t.envs.iter_mut() {
+            e.set_stage(stage_of(t.stage));
+            // Episodes of a resumed run come from a fresh stream.
+            e.reset();
+        }
+        Ok(t)
+    }
+
+    /// The current deterministic policy as plain numbers.
+    pub fn weights(&self) -> PolicyWeights {
+        self.sac
+            .actor
+            .to_weights(&self.sac.normaliser, self.params.robot.v_max_mps as f32)
+    }
+
+    /// The best policy evaluated so far (or the current one).
+    pub fn best_weights(&self) -> PolicyWeights {
+        self.best_weights.clone().unwrap_or_else(|| self.weights())
+    }
+
+    /// The checkpoint of the run now.
+    pub fn checkpoint(&self, wall_s: f64) -> Checkpoint {
+        Checkpoint {
+            config: self.cfg.clone(),
+            actor: self.sac.actor.layers().into_iter().map(dense).collect(),
+            critics: self.sac.critics.layers().into_iter().map(dense).collect(),
+            target: self.sac.target.layers().into_iter().map(dense).collect(),
+            log_alpha: self.sac.log_alpha,
+            updates: self.sac.updates,
+            episodes: self.episodes,
+            transitions: self.transitions,
+            stage: self.stage,
+            stage2_from_update: self.stage2_from_update,
+            wall_s,
+            curve: self.curve.clone(),
+            evals: self.evals.clone(),
+            best: self.best,
+        }
+    }
+
+    fn window_point(&self, wall_s: f64) -> CurvePoint {
+        let n = self.window.len().max(1) as f64;
+        CurvePoint {
+            episode: self.episodes,
+            updates: self.sac.updates,
+            wall_s,
+            stage: self.stage,
+            mean_return_r2: self.window.iter().map(|e| e.ret_r2).sum::<f64>() / n,
+            mean_return_stage: self.window.iter().map(|e| e.ret).sum::<f64>() / n,
+            reach_rate: self.window.iter().filter(|e| e.reached()).count() as f64 / n,
+            success_rate: self.window.iter().filter(|e| e.success()).count() as f64 / n,
+        }
+    }
+
+    /// Evaluates the deterministic policy on the run's evaluation seeds.
+    pub fn evaluate(&mut self) -> EvalReport {
+        let scale = self.params.robot.v_max_mps as f32;
+        let mut ctrl = PolicyController {
+            policy: BurnPolicy {
+                sac: &mut self.sac,
+                scale,
+            },
+            decision_periods: self.cfg.env.decision_periods,
+            name: "sac".into(),
+        };
+        let n = self.cfg.eval_episodes;
+        evaluate(
+            &mut ctrl,
+            &self.cfg.env,
+            &self.params,
+            n,
+            self.cfg.eval_seed,
+            n,
+            |_, _| {},
+        )
+        .0
+    }
+
+    /// One step of every environment: act, store the transitions, reset finished episodes.
+    fn collect(&mut self) {
+        let obs: Vec<[f32; STATE_DIM]> = self.envs.iter_mut().map(|e| e.observe()).collect();
+        let x = self.sac.normalise(&obs);
+        let actions = if self.replay.len() < self.cfg.warmup_transitions {
+            self.sac.random_actions(obs.len())
+        } else {
+            self.sac.act(&x, false)
+        };
+        let scale = self.params.robot.v_max_mps as f32;
+        let (k_phi, gamma) = (self.cfg.potential_per_m, f64::from(self.cfg.sac.gamma));
+        for (k, env) in self.envs.iter_mut().enumerate() {
+            let a = actions[k];
+            let margin = self.cfg.potential_margin_m;
+            let phi = -k_phi * detour_distance_m(env, margin);
+            let r = env.step(&a.map(|v| v * scale));
+            let phi2 = if r.outcome.terminal() {
+                0.0
+            } else {
+                -k_phi * detour_distance_m(env, margin)
+            };
+            let shaped = r.reward + gamma * phi2 - phi;
+            let s2 = env.observe();
+            let s2n = self.sac.normaliser.apply(&s2);
+            self.replay.push(&Transition {
+                s: x[k],
+                a,
+                r: shaped as f32,
+                s2: std::array::from_fn(|j| s2n[j]),
+                done: if r.outcome.terminal() { 1.0 } else { 0.0 },
+            });
+            self.transitions += 1;
+            if r.outcome.done() {
+                self.episodes += 1;
+                self.window.push_back(*env.stats());
+                if self.window.len() > self.cfg.stage_window {
+                    self.window.pop_front();
+                }
+                env.reset();
+            }
+        }
+    }
+
+    fn maybe_switch_stage(&mut self) {
+        if self.stage != 1 {
+            return;
+        }
+        let full = self.window.len() >= self.cfg.stage_window;
+        let reach = self.window.iter().filter(|e| e.reached()).count() as f64
+            / self.window.len().max(1) as f64;
+        if (full && reach >= self.cfg.stage1_reach_rate)
+            || self.sac.updates >= self.cfg.stage1_max_updates
+        {
+            self.stage = 2;
+            self.stage2_from_update = Some(self.sac.updates);
+            for e in self.envs.iter_mut() {
+                e.set_stage(RewardStage::Two);
+            }
+            // The window now measures stage 2.
+            self.window.clear();
+        }
+    }
+
+    /// Runs until `max_updates`, `max_wall_s` or the success target; `log` gets each progress
+    /// line; `save` gets each checkpoint and each new best policy.
+    pub fn run(
+        &mut self,
+        mut log: impl FnMut(&str),
+        mut save: impl FnMut(&Checkpoint, Option<&PolicyWeights>),
+    ) -> TrainSummary {
+        let start = Instant::now();
+        let wall = |s: &Instant, before: f64| before + s.elapsed().as_secs_f64();
+        let mut last_progress = Instant::now();
+        let mut next_eval =
+            (self.sac.updates / self.cfg.eval_every_updates + 1) * self.cfg.eval_every_updates;
+        let mut next_ckpt = (self.sac.updates / self.cfg.checkpoint_every_updates + 1)
+            * self.cfg.checkpoint_every_updates;
+        let updates_at_start = self.sac.updates;
+        let mut updates_since_log = 0u64;
+        loop {
+            let w = wall(&start, self.wall_before_s);
+            if self.sac.updates >= self.cfg.max_updates || w >= self.cfg.max_wall_s {
+                break;
+            }
+            self.collect();
+            if self.replay.len() >= self.cfg.warmup_transitions {
+                for _ in 0..self.cfg.updates_per_step {
+                    let t0 = Instant::now();
+                    let st = self.sac.update(&self.replay);
+                    self.update_ms.push(t0.elapsed().as_secs_f32() * 1e3);
+                    self.losses_finite &= st.finite();
+                    self.last_stats = st;
+                    updates_since_log += 1;
+                }
+            }
+            self.maybe_switch_stage();
+            let w = wall(&start, self.wall_before_s);
+            if self.sac.updates >= next_eval {
+                next_eval += self.cfg.eval_every_updates;
+                let report = self.evaluate();
+                let better = self.best.is_none_or(|(b, _)| report.success_rate >= b);
+                // Only stage-2 policies are candidates: stage 1 ignores most costs.
+                if self.stage == 2 && better {
+                    self.best = Some((report.success_rate, self.sac.updates));
+                    self.best_weights = Some(self.weights());
+                }
+                log(&format!(
+                    "eval @ {} updates: success {:.3} reach {:.3} collision {:.3} overstretch {:.3} return {:.0}{}",
+                    self.sac.updates,
+                    report.success_rate,
+                    report.reach_rate,
+                    report.collision_rate,
+                    report.overstretch_rate,
+                    report.mean_return,
+                    if self.stage == 2 && better {
+                        " (best)"
+                    } else {
+                        ""
+                    }
+                ));
+                let done = self.stage == 2 && report.success_rate >= self.cfg.stop_at_success;
+                self.evals.push(EvalPoint {
+                    episode: self.episodes,
+                    updates: self.sac.updates,
+                    wall_s: w,
+                    report,
+                });
+                let ck = self.checkpoint(w);
+                save(
+                    &ck,
+                    if self.stage == 2 && better {
+                        self.best_weights.as_ref()
+                    } else {
+                        None
+                    },
+                );
+                if done {
+                    break;
+                }
+            }
+            if self.sac.updates >= next_ckpt {
+                next_ckpt += self.cfg.checkpoint_every_updates;
+                save(&self.checkpoint(w), None);
+            }
+            if last_progress.elapsed().as_secs_f64() >= self.cfg.progress_every_s {
+                let dt = last_progress.elapsed().as_secs_f64();
+                last_progress = Instant::now();
+                let p = self.window_point(w);
+                self.curve.push(p);
+                let st = self.last_stats;
+                log(&format!(
+                    "stage {} | episodes {} | steps {} | updates {} ({:.1}/s) | return r2 {:.0} | reach {:.2} | success {:.2} | alpha {:.3} | q {:.1} | t {:.0}s",
+                    self.stage,
+                    self.episodes,
+                    self.transitions,
+                    self.sac.updates,
+                    updates_since_log as f64 / dt,
+                    p.mean_return_r2,
+                    p.reach_rate,
+                    p.success_rate,
+                    st.alpha,
+                    st.q_mean,
+                    w
+                ));
+                updates_since_log = 0;
+            }
+        }
+        let w = wall(&start, self.wall_before_s);
+        self.curve.push(self.window_point(w));
+        save(&self.checkpoint(w), None);
+        let mut ms = self.update_ms.clone();
+        ms.sort_by(f32::total_cmp);
+        let best_eval = self
+            .best
+            .and_then(|(_, u)| self.evals.iter().rev().find(|e| e.updates == u).cloned());
+        let _ = updates_at_start;
+        TrainSummary {
+            config: self.cfg.clone(),
+            updates: self.sac.updates,
+            episodes: self.episodes,
+            transitions: self.transitions,
+            wall_s: w,
+            stage2_from_update: self.stage2_from_update,
+            best_eval,
+            update_ms_median: ms.get(ms.len() / 2).map(|v| f64::from(*v)),
+            losses_finite: self.losses_finite,
+            curve: self.curve.clone(),
+            evals: self.evals.clone(),
+        }
+    }
+}
+
+/// The shaping potential's distance: from the MP to the target, horizontally, the shortest way
+/// around the obstacle's disk inflated by `margin_m`, plus the height difference.
+pub fn detour_distance_m(env: &Env, margin_m: f64) -> f64 {
+    let mp = env.world().platform().p;
+    let t = env.target();
+    let o = env.obstacle();
+    let r = o.radius_m() + margin_m;
+    geodesic_around_disk(mp.truncate(), t.truncate(), o.p.truncate(), r) + (t.z - mp.z).abs()
+}
+
+/// Length of the shortest path from `p` to `t` that stays outside the disk of centre `c` and
+/// radius `r` (shrunk so that `t` lies outside it; a `p` inside first goes radially out).
+pub fn geodesic_around_disk(p: glam::DVec2, t: glam::DVec2, c: glam::DVec2, r: f64) -> f64 {
+    let r = r.min(0.999 * (t - c).length());
+    if r <= 1e-9 {
+        return (t - p).length();
+    }
+    let mut dp = (p - c).length();
+    let mut p = p;
+    let mut inside = 0.0;
+    if dp < r {
+        let dir = if dp > 1e-12 {
+            (p - c) / dp
+        } else {
+            (t - c).normalize()
+        };
+        inside = r - dp;
+        p = c + dir * r;
+        dp = r;
+    }
+    if cdpr_sim::geometry::point_segment_distance_2d(c, p, t) >= r * (1.0 - 1e-9) {
+        return inside + (t - p).length();
+    }
+    let dt = (t - c).length();
+    let (tp, tt) = (
+        (dp * dp - r * r).max(0.0).sqrt(),
+        (dt * dt - r * r).max(0.0).sqrt(),
+    );
+    let theta = (p - c).angle_to(t - c).abs();
+    let arc =
+        (theta - (r / dp).clamp(-1.0, 1.0).acos() - (r / dt).clamp(-1.0, 1.0).acos()).max(0.0);
+    inside + tp + tt + r * arc
+}
+
+fn load_layers(
+    layers: Vec<&mut burn::nn::Linear>,
+    numbers: &[Dense],
+    device: &burn::tensor::Device,
+) -> Result<(), String> {
+    if layers.len() != numbers.len() {
+        return Err(format!(
+            "checkpoint has {} layers, the network {}",
+            numbers.len(),
+            layers.len()
+        ));
+    }
+    for (l, d) in layers.into_iter().zip(numbers) {
+        load_dense(l, d, device)?;
+    }
+    Ok(())
+}
+
+/// The actor type, for callers that build one (benchmarks).
+pub type PolicyNet = Actor;

@@ -1,0 +1,90 @@
+//! A short training run: the loop runs, losses stay finite, the stage switch and the checkpoint
+//! work, and a resumed run goes on from where the checkpoint left it.
+
+use cdpr_proto::params::Params;
+use cdpr_train::sac::SacConfig;
+use cdpr_train::trainer::{Checkpoint, TrainConfig, Trainer};
+
+fn tiny(stages: u8) -> TrainConfig {
+    TrainConfig {
+        stages,
+        envs: 4,
+        warmup_transitions: 256,
+        updates_per_step: 1,
+        max_updates: 60,
+        stage1_max_updates: 30,
+        eval_every_updates: 40,
+        eval_episodes: 3,
+        checkpoint_every_updates: 25,
+        progress_every_s: 0.0,
+        sac: SacConfig {
+            batch: 32,
+            replay_capacity: 10_000,
+            ..SacConfig::default()
+        },
+        ..TrainConfig::default()
+    }
+}
+
+#[test]
+fn a_short_two_stage_run_trains_switches_and_resumes() {
+    let mut t = Trainer::new(tiny(2), Params::default());
+    let mut checkpoints: Vec<Checkpoint> = Vec::new();
+    let mut lines = Vec::new();
+    let summary = t.run(
+        |l| lines.push(l.to_string()),
+        |ck, _| checkpoints.push(ck.clone()),
+    );
+    assert!(summary.losses_finite);
+    assert_eq!(summary.updates, 60);
+    assert_eq!(
+        summary.stage2_from_update,
+        Some(30),
+        "stage 1 ends at its update budget"
+    );
+    // Learning starts in the step that fills the warm-up.
+    assert!(
+        summary.transitions >= 256 + 59 * 4,
+        "{}",
+        summary.transitions
+    );
+    assert!(!summary.curve.is_empty());
+    assert_eq!(summary.evals.len(), 1);
+    assert!(lines.iter().any(|l| l.starts_with("stage")), "{lines:?}");
+    assert!(summary.update_ms_median.is_some_and(|m| m > 0.0));
+
+    // Resume from the last checkpoint with a larger budget: the counters go on.
+    let ck = checkpoints.last().unwrap().clone();
+    assert_eq!(ck.updates, 60);
+    assert_eq!(ck.stage, 2);
+    let json = serde_json::to_string(&ck).unwrap();
+    let mut ck: Checkpoint = serde_json::from_str(&json).unwrap();
+    ck.config.max_updates = 80;
+    let mut r = Trainer::resume(&ck, Params::default()).unwrap();
+    // The resumed policy is the saved one.
+    assert!(r.weights() == t.weights(), "the resumed policy differs");
+    let s2 = r.run(|_| {}, |_, _| {});
+    assert_eq!(s2.updates, 80);
+    assert!(s2.episodes >= ck.episodes);
+    assert!(s2.losses_finite);
+}
+
+#[test]
+fn the_same_seed_trains_the_same_network() {
+    let mut cfg = tiny(1);
+    cfg.max_updates = 10;
+    cfg.eval_every_updates = 1000;
+    let mut a = Trainer::new(cfg.clone(), Params::default());
+    let mut b = Trainer::new(cfg, Params::default());
+    a.run(|_| {}, |_, _| {});
+    b.run(|_| {}, |_, _| {});
+    assert!(a.weights() == b.weights(), "two runs of one seed differ");
+}
+
+#[test]
+fn a_checkpoint_of_another_architecture_is_refused() {
+    let t = Trainer::new(tiny(2), Params::default());
+    let mut ck = t.checkpoint(0.0);
+    ck.actor.pop();
+    assert!(Trainer::resume(&ck, Params::default()).is_err());
+}
