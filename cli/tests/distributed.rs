@@ -45,23 +45,30 @@ fn cdpr_distributed(scenario: &Path, args: &[&str]) {
 }
 
 fn distributed(scenario: &Path, controller: &str) -> (Summary, Vec<TracePoint>) {
+    distributed_with(scenario, controller, &[])
+}
+
+fn distributed_with(
+    scenario: &Path,
+    controller: &str,
+    extra: &[&str],
+) -> (Summary, Vec<TracePoint>) {
     let dir = std::env::temp_dir().join(format!("cdpr-dist-{}-{}", std::process::id(), controller));
     std::fs::create_dir_all(&dir).unwrap();
     let (s, t) = (dir.join("s.json"), dir.join("t.json"));
     let (sp, tp) = (s.to_string_lossy(), t.to_string_lossy());
-    cdpr_distributed(
-        scenario,
-        &[
-            "--clock",
-            "lockstep",
-            "--controller",
-            controller,
-            "--summary",
-            &sp,
-            "--trace",
-            &tp,
-        ],
-    );
+    let mut args = vec![
+        "--clock",
+        "lockstep",
+        "--controller",
+        controller,
+        "--summary",
+        &sp,
+        "--trace",
+        &tp,
+    ];
+    args.extend_from_slice(extra);
+    cdpr_distributed(scenario, &args);
     let summary = serde_json::from_str(&std::fs::read_to_string(&s).unwrap()).unwrap();
     let trace = serde_json::from_str(&std::fs::read_to_string(&t).unwrap()).unwrap();
     std::fs::remove_dir_all(&dir).ok();
@@ -90,6 +97,37 @@ fn lockstep_runs_equal_in_process_runs_and_avoid_the_papers_obstacles() {
         eprintln!("{name}: lockstep vs in-process, largest MP difference {worst:e} m");
         assert!(worst < 0.01, "{name}: MP tracks differ by {worst} m");
     }
+}
+
+/// The learned-policy path (ONNX file -> tract -> SacController -> fusion) behaves the same in
+/// the coordinator node as in process. The policy is a seeded, untrained network exported the
+/// way `cdpr train` exports: what is checked is the plumbing, not the avoidance.
+#[test]
+fn a_learned_policy_runs_the_same_in_lockstep_and_in_process() {
+    let sac = cdpr_train::sac::Sac::new(Default::default(), 7);
+    let w = sac.actor.to_weights(&sac.normaliser, 0.2);
+    let bytes = cdpr_policy::onnx::export(&w, 5, "{}", &[]).unwrap();
+    let model = std::env::temp_dir().join(format!("cdpr-dist-{}-policy.onnx", std::process::id()));
+    std::fs::write(&model, bytes).unwrap();
+    let path = root().join("scenarios/high-obstacle.toml");
+    let m = model.to_string_lossy().to_string();
+    let (dist, dist_trace) = distributed_with(&path, "sac", &["--model", &m]);
+    let scenario = Scenario::from_file(&path).unwrap();
+    let c = cdpr_policy::SacController::load(&model, 0.2).unwrap();
+    let local =
+        cdpr_coordinator::in_process::run_with(&scenario, Some(Box::new(c)), true, |_| {}).unwrap();
+    std::fs::remove_file(&model).ok();
+    assert_eq!(dist.controller, "sac");
+    assert_eq!(dist.collisions, local.summary.collisions);
+    let local_trace = local.recorder.trace().unwrap();
+    assert_eq!(dist_trace.len(), local_trace.len());
+    let worst = dist_trace
+        .iter()
+        .zip(local_trace)
+        .map(|(a, b)| (a.mp - b.mp).length())
+        .fold(0.0, f64::max);
+    eprintln!("sac: lockstep vs in-process, largest MP difference {worst:e} m");
+    assert!(worst < 0.01, "MP tracks differ by {worst} m");
 }
 
 #[derive(Deserialize)]
