@@ -75,6 +75,15 @@ fn distributed_with(
     (summary, trace)
 }
 
+/// Largest distance between the MP positions of two traces of the same length, m.
+fn largest_mp_difference(a: &[TracePoint], b: &[TracePoint]) -> f64 {
+    assert_eq!(a.len(), b.len(), "traces of different lengths");
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (p.mp - q.mp).length())
+        .fold(0.0, f64::max)
+}
+
 #[test]
 fn lockstep_runs_equal_in_process_runs_and_avoid_the_papers_obstacles() {
     for (name, over) in [("low-obstacle", true), ("high-obstacle", false)] {
@@ -87,13 +96,7 @@ fn lockstep_runs_equal_in_process_runs_and_avoid_the_papers_obstacles() {
         assert_eq!(dist.total_collisions(), 0, "{name}: {dist:#?}");
         assert!(dist.reached_goal, "{name}: {dist:#?}");
         assert_eq!(dist.mp_passed_over_obstacle, over, "{name}");
-        let local_trace = local.recorder.trace().unwrap();
-        assert_eq!(dist_trace.len(), local_trace.len());
-        let worst = dist_trace
-            .iter()
-            .zip(local_trace)
-            .map(|(a, b)| (a.mp - b.mp).length())
-            .fold(0.0, f64::max);
+        let worst = largest_mp_difference(&dist_trace, local.recorder.trace().unwrap());
         eprintln!("{name}: lockstep vs in-process, largest MP difference {worst:e} m");
         assert!(worst < 0.01, "{name}: MP tracks differ by {worst} m");
     }
@@ -119,13 +122,7 @@ fn a_learned_policy_runs_the_same_in_lockstep_and_in_process() {
     std::fs::remove_file(&model).ok();
     assert_eq!(dist.controller, "sac");
     assert_eq!(dist.collisions, local.summary.collisions);
-    let local_trace = local.recorder.trace().unwrap();
-    assert_eq!(dist_trace.len(), local_trace.len());
-    let worst = dist_trace
-        .iter()
-        .zip(local_trace)
-        .map(|(a, b)| (a.mp - b.mp).length())
-        .fold(0.0, f64::max);
+    let worst = largest_mp_difference(&dist_trace, local.recorder.trace().unwrap());
     eprintln!("sac: lockstep vs in-process, largest MP difference {worst:e} m");
     assert!(worst < 0.01, "MP tracks differ by {worst} m");
 }
