@@ -369,6 +369,11 @@ impl Env {
         self.stats.min_target_distance_m = self.target_distance_m();
     }
 
+    /// Sets the largest sideways offset of the obstacle for the following resets (curriculum).
+    pub fn set_lateral_offset_m(&mut self, v: f64) {
+        self.cfg.lateral_offset_m = v;
+    }
+
     /// Sets the reward stage for the following decisions.
     pub fn set_stage(&mut self, stage: RewardStage) {
         self.stage = stage;

@@ -66,6 +66,12 @@ pub struct TrainConfig {
     /// line: a straight-line potential rewards driving into the obstacle and leaves a local
     /// optimum in front of it. Any potential keeps the optimal policy; this one is not deceptive.
     pub potential_margin_m: f64,
+    /// Curriculum over the obstacle's sideways offset: training episodes start with obstacles up
+    /// to `curriculum_start_lateral_m` off the path and narrow linearly to `env.lateral_offset_m`
+    /// over this many updates (0: off). Evaluations always use `env` as it is.
+    pub curriculum_updates: u64,
+    /// The curriculum's initial largest offset, m.
+    pub curriculum_start_lateral_m: f64,
     /// The episodes.
     pub env: EnvConfig,
     /// The learner.
@@ -93,6 +99,8 @@ impl Default for TrainConfig {
             progress_every_s: 10.0,
             potential_per_m: 1000.0,
             potential_margin_m: 0.45,
+            curriculum_updates: 0,
+            curriculum_start_lateral_m: 3.0,
             env: EnvConfig::default(),
             sac: SacConfig::default(),
         }
@@ -393,6 +401,16 @@ impl Trainer {
         .0
     }
 
+    /// The obstacle's largest sideways offset for new training episodes now.
+    pub fn curriculum_lateral_m(&self) -> f64 {
+        let end = self.cfg.env.lateral_offset_m;
+        if self.cfg.curriculum_updates == 0 {
+            return end;
+        }
+        let f = (self.sac.updates as f64 / self.cfg.curriculum_updates as f64).min(1.0);
+        self.cfg.curriculum_start_lateral_m + f * (end - self.cfg.curriculum_start_lateral_m)
+    }
+
     /// One step of every environment: act, store the transitions, reset finished episodes.
     fn collect(&mut self) {
         let obs: Vec<[f32; STATE_DIM]> = self.envs.iter_mut().map(|e| e.observe()).collect();
@@ -404,6 +422,7 @@ impl Trainer {
         };
         let scale = self.params.robot.v_max_mps as f32;
         let (k_phi, gamma) = (self.cfg.potential_per_m, f64::from(self.cfg.sac.gamma));
+        let lateral = self.curriculum_lateral_m();
         for (k, env) in self.envs.iter_mut().enumerate() {
             let a = actions[k];
             let margin = self.cfg.potential_margin_m;
@@ -431,6 +450,7 @@ impl Trainer {
                 if self.window.len() > self.cfg.stage_window {
                     self.window.pop_front();
                 }
+                env.set_lateral_offset_m(lateral);
                 env.reset();
             }
         }

@@ -88,3 +88,15 @@ fn a_checkpoint_of_another_architecture_is_refused() {
     ck.actor.pop();
     assert!(Trainer::resume(&ck, Params::default()).is_err());
 }
+
+#[test]
+fn the_curriculum_narrows_to_the_evaluated_distribution() {
+    let mut cfg = tiny(1);
+    cfg.curriculum_updates = 40;
+    cfg.curriculum_start_lateral_m = 2.0;
+    let mut t = Trainer::new(cfg.clone(), Params::default());
+    assert!((t.curriculum_lateral_m() - 2.0).abs() < 1e-12);
+    t.run(|_| {}, |_, _| {});
+    // 60 updates > 40: the training episodes are the evaluated ones again.
+    assert!((t.curriculum_lateral_m() - cfg.env.lateral_offset_m).abs() < 1e-12);
+}
