@@ -6,11 +6,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use cdpr_policy::{PolicyWeights, SacPolicy, onnx};
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
 use cdpr_train::env::{EnvConfig, EpisodeStats};
 use cdpr_train::eval::{
-    ApfController, BatchController, BatchPolicy, EvalReport, PolicyController, TtcController,
-    evaluate, progress_bar,
+    ApfController, BatchController, EvalReport, PolicyController, TtcController, evaluate,
+    progress_bar,
 };
 use cdpr_train::trainer::{Checkpoint, RunPaths, TrainConfig, TrainSummary, Trainer};
 
@@ -156,17 +155,6 @@ pub enum EvalController {
     Ttc,
 }
 
-struct TractPolicy(SacPolicy);
-
-impl BatchPolicy for TractPolicy {
-    fn act_batch(&mut self, obs: &[[f32; STATE_DIM]]) -> Vec<[f32; ACTION_DIM]> {
-        // A failed inference is a bug in a checked model; stop the bases rather than guess.
-        self.0
-            .act_batch(obs)
-            .unwrap_or_else(|_| vec![[0.0; ACTION_DIM]; obs.len()])
-    }
-}
-
 /// Options of `cdpr eval`.
 pub struct EvalArgs {
     /// Controller.
@@ -203,7 +191,7 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
             env_cfg = env_config_of(&p);
             Box::new(PolicyController {
                 decision_periods: p.decision_periods(),
-                policy: TractPolicy(p),
+                policy: p,
                 name: "sac".into(),
             })
         }

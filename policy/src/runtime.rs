@@ -60,9 +60,9 @@ pub enum PolicyError {
     Run(String),
 }
 
-/// A loaded policy: tract's optimised plan for a batch of one, and one for any batch size.
+/// A loaded policy: tract's optimised plan for a batch of one (kept spawned), and one for any
+/// batch size.
 pub struct SacPolicy {
-    single: Arc<TypedRunnableModel>,
     state: TypedSimpleState,
     batched: Arc<TypedRunnableModel>,
     decision_periods: u32,
@@ -178,11 +178,11 @@ impl SacPolicy {
                 .and_then(|m| m.into_runnable())
                 .map_err(|e| model_err(format!("{e:#}")))
         };
-        let single = plan(Some(1))?;
+        let state = plan(Some(1))?
+            .spawn()
+            .map_err(|e| model_err(format!("{e:#}")))?;
         let batched = plan(None)?;
-        let state = single.spawn().map_err(|e| model_err(format!("{e:#}")))?;
         Ok(Self {
-            single,
             state,
             batched,
             decision_periods,
@@ -229,11 +229,6 @@ impl SacPolicy {
         let input = Tensor::from_shape(&[s.len(), STATE_DIM], &flat)
             .map_err(|e| PolicyError::Run(e.to_string()))?;
         rows(self.batched.run(tvec!(input.into_tvalue())))
-    }
-
-    /// The plan for single states (benchmarks).
-    pub fn single_plan(&self) -> &Arc<TypedRunnableModel> {
-        &self.single
     }
 }
 

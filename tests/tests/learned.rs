@@ -8,23 +8,14 @@ use std::path::{Path, PathBuf};
 use cdpr_coordinator::in_process::run_with;
 use cdpr_policy::{SacController, SacPolicy};
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
 use cdpr_sim::run::Summary;
 use cdpr_tests::{inline, offset_low, shipped};
 use cdpr_train::env::EnvConfig;
-use cdpr_train::eval::{ApfController, BatchPolicy, PolicyController, evaluate};
+use cdpr_train::eval::{ApfController, PolicyController, evaluate};
 use cdpr_train::trainer::TrainConfig;
 
 fn model() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/oac.onnx")
-}
-
-struct Tract(SacPolicy);
-
-impl BatchPolicy for Tract {
-    fn act_batch(&mut self, obs: &[[f32; STATE_DIM]]) -> Vec<[f32; ACTION_DIM]> {
-        self.0.act_batch(obs).expect("inference")
-    }
 }
 
 fn env_config(p: &SacPolicy) -> EnvConfig {
@@ -45,7 +36,7 @@ fn the_committed_policy_keeps_its_success_rate() {
     let params = Params::default();
     let mut sac = PolicyController {
         decision_periods: policy.decision_periods(),
-        policy: Tract(policy),
+        policy,
         name: "sac".into(),
     };
     let (report, _) = evaluate(&mut sac, &cfg, &params, 200, 20_261_214, 50, |_, _| {});

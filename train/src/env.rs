@@ -352,12 +352,6 @@ impl Env {
         self.restart();
     }
 
-    /// Starts the episode of `layout` (evaluation: the same layout for every controller).
-    pub fn reset_to(&mut self, layout: EpisodeLayout) {
-        self.layout = layout;
-        self.restart();
-    }
-
     fn restart(&mut self) {
         self.world = Self::world_for(&self.base_params, &self.layout);
         // The target at the height the MP hangs at from the start formation.
@@ -530,10 +524,4 @@ pub fn episode_seed(seed: u64, k: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
-}
-
-/// The layout of evaluation episode `k` of a run seeded `seed`.
-pub fn eval_layout(cfg: &EnvConfig, params: &Params, seed: u64, k: u64) -> EpisodeLayout {
-    let mut rng = ChaCha8Rng::seed_from_u64(episode_seed(seed, k));
-    draw_layout(cfg, params, &mut rng)
 }

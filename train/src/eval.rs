@@ -39,6 +39,15 @@ pub trait BatchPolicy {
     fn act_batch(&mut self, obs: &[[f32; STATE_DIM]]) -> Vec<[f32; ACTION_DIM]>;
 }
 
+/// The exported policy run by tract, as on the robot. A failed inference (a bug in a checked
+/// model) stops the bases for that decision rather than guessing.
+impl BatchPolicy for cdpr_policy::SacPolicy {
+    fn act_batch(&mut self, obs: &[[f32; STATE_DIM]]) -> Vec<[f32; ACTION_DIM]> {
+        cdpr_policy::SacPolicy::act_batch(self, obs)
+            .unwrap_or_else(|_| vec![[0.0; ACTION_DIM]; obs.len()])
+    }
+}
+
 /// The learned policy as an evaluation controller.
 pub struct PolicyController<P> {
     /// The policy.

@@ -4,7 +4,7 @@
 
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use cdpr_policy::Normaliser;
 use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
 use rand::{Rng, SeedableRng};
@@ -394,11 +394,5 @@ impl Sac {
             log_prob,
             q_mean,
         }
-    }
-
-    /// Tensor of normalised states on the inference device (tests).
-    pub fn states_tensor(&self, states: &[[f32; STATE_DIM]]) -> Tensor<2> {
-        let flat: Vec<f32> = states.iter().flatten().copied().collect();
-        tensor2(flat, states.len(), STATE_DIM, &self.inner)
     }
 }

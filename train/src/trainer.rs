@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::{Env, EnvConfig, EpisodeStats};
 use crate::eval::{BatchPolicy, EvalReport, PolicyController, evaluate};
-use crate::nets::{Actor, dense, load_dense};
+use crate::nets::{dense, load_dense};
 use crate::sac::{Replay, Sac, SacConfig, Transition, UpdateStats};
 
 /// Everything a training run is made of. Serialised into the checkpoint, the model's JSON and
@@ -245,6 +245,8 @@ pub struct Trainer {
     pub sac: Sac,
     replay: Replay,
     envs: Vec<Env>,
+    /// Each environment's current observation (empty until the first step).
+    obs: Vec<[f32; STATE_DIM]>,
     stage: u8,
     stage2_from_update: Option<u64>,
     episodes: u64,
@@ -286,6 +288,7 @@ impl Trainer {
             sac: Sac::new(cfg.sac.clone(), cfg.seed),
             replay: Replay::new(cfg.sac.replay_capacity),
             envs,
+            obs: Vec::new(),
             stage,
             stage2_from_update: None,
             episodes: 0,
@@ -413,10 +416,12 @@ impl Trainer {
 
     /// One step of every environment: act, store the transitions, reset finished episodes.
     fn collect(&mut self) {
-        let obs: Vec<[f32; STATE_DIM]> = self.envs.iter_mut().map(|e| e.observe()).collect();
-        let x = self.sac.normalise(&obs);
+        if self.obs.len() != self.envs.len() {
+            self.obs = self.envs.iter_mut().map(|e| e.observe()).collect();
+        }
+        let x = self.sac.normalise(&self.obs);
         let actions = if self.replay.len() < self.cfg.warmup_transitions {
-            self.sac.random_actions(obs.len())
+            self.sac.random_actions(self.obs.len())
         } else {
             self.sac.act(&x, false)
         };
@@ -452,6 +457,10 @@ impl Trainer {
                 }
                 env.set_lateral_offset_m(lateral);
                 env.reset();
+                self.obs[k] = env.observe();
+            } else {
+                // The next state this environment's policy sees is the one just stored.
+                self.obs[k] = s2;
             }
         }
     }
@@ -490,7 +499,6 @@ impl Trainer {
             (self.sac.updates / self.cfg.eval_every_updates + 1) * self.cfg.eval_every_updates;
         let mut next_ckpt = (self.sac.updates / self.cfg.checkpoint_every_updates + 1)
             * self.cfg.checkpoint_every_updates;
-        let updates_at_start = self.sac.updates;
         let mut updates_since_log = 0u64;
         loop {
             let w = wall(&start, self.wall_before_s);
@@ -588,7 +596,6 @@ impl Trainer {
         let best_eval = self
             .best
             .and_then(|(_, u)| self.evals.iter().rev().find(|e| e.updates == u).cloned());
-        let _ = updates_at_start;
         TrainSummary {
             config: self.cfg.clone(),
             updates: self.sac.updates,
@@ -666,6 +673,3 @@ fn load_layers(
     }
     Ok(())
 }
-
-/// The actor type, for callers that build one (benchmarks).
-pub type PolicyNet = Actor;
