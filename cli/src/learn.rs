@@ -8,8 +8,8 @@ use cdpr_policy::{PolicyWeights, SacPolicy, onnx};
 use cdpr_proto::params::Params;
 use cdpr_train::env::{EnvConfig, EpisodeStats};
 use cdpr_train::eval::{
-    ApfController, BatchController, EvalReport, PolicyController, TtcController, evaluate,
-    progress_bar,
+    ApfController, BatchController, DetourController, EvalReport, PolicyController, TtcController,
+    evaluate, progress_bar,
 };
 use cdpr_train::trainer::{Checkpoint, RunPaths, TrainConfig, TrainSummary, Trainer};
 
@@ -153,6 +153,8 @@ pub enum EvalController {
     Apf,
     /// The tracking controller alone.
     Ttc,
+    /// The scripted detour planner (the teacher of training).
+    Detour,
 }
 
 /// Options of `cdpr eval`.
@@ -197,6 +199,9 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
         }
         EvalController::Apf => Box::new(ApfController::new(&params)),
         EvalController::Ttc => Box::new(TtcController::new(&params)),
+        EvalController::Detour => {
+            Box::new(DetourController::new(&params, env_cfg.decision_periods))
+        }
     };
     if args.nominal {
         env_cfg = env_cfg.nominal();

@@ -43,6 +43,8 @@ enum ControllerArg {
     Apf,
     /// TTC fused with the learned SAC policy (`--model`, default models/oac.onnx).
     Sac,
+    /// TTC fused with the scripted detour planner that teaches the policy.
+    Detour,
 }
 
 impl ControllerArg {
@@ -51,6 +53,7 @@ impl ControllerArg {
             ControllerArg::Ttc => "ttc",
             ControllerArg::Apf => "apf",
             ControllerArg::Sac => "sac",
+            ControllerArg::Detour => "detour",
         }
     }
 
@@ -63,6 +66,7 @@ impl ControllerArg {
         Ok(match self {
             ControllerArg::Ttc => ControllerKind::Ttc.avoidance(scenario),
             ControllerArg::Apf => ControllerKind::Apf.avoidance(scenario),
+            ControllerArg::Detour => ControllerKind::Detour.avoidance(scenario),
             ControllerArg::Sac => Some(Box::new(SacController::load(
                 model,
                 scenario.params.robot.v_max_mps,
@@ -80,6 +84,8 @@ enum EvalControllerArg {
     Apf,
     /// The tracking controller alone, straight at the target.
     Ttc,
+    /// The scripted detour planner that teaches the policy.
+    Detour,
 }
 
 /// The default controller: the learned policy once a model is committed, the APF before.
@@ -344,6 +350,7 @@ fn main() -> Result<()> {
                 EvalControllerArg::Sac => EvalController::Sac,
                 EvalControllerArg::Apf => EvalController::Apf,
                 EvalControllerArg::Ttc => EvalController::Ttc,
+                EvalControllerArg::Detour => EvalController::Detour,
             };
             let (report, episodes) = learn::eval(&EvalArgs {
                 controller,

@@ -29,7 +29,8 @@ use glam::DVec2;
 struct Cli {
     /// Scenario file: the trajectory to track and the parameters.
     scenario: PathBuf,
-    /// `ttc`, `apf` or `sac` (the learned policy from `--model`).
+    /// `ttc`, `apf`, `detour` (the policy's scripted teacher) or `sac` (the learned policy from
+    /// `--model`).
     #[arg(long, default_value = "apf")]
     controller: String,
     /// The learned policy (ONNX) for `--controller sac`.
@@ -56,11 +57,12 @@ async fn main() -> Result<()> {
     let avoidance: Option<Box<dyn AvoidanceController>> = match cli.controller.as_str() {
         "ttc" => ControllerKind::Ttc.avoidance(&scenario),
         "apf" => ControllerKind::Apf.avoidance(&scenario),
+        "detour" => ControllerKind::Detour.avoidance(&scenario),
         "sac" => Some(Box::new(SacController::load(
             &cli.model,
             scenario.params.robot.v_max_mps,
         )?)),
-        other => bail!("--controller {other:?}: expected ttc, apf or sac"),
+        other => bail!("--controller {other:?}: expected ttc, apf, detour or sac"),
     };
     let net = cli.net.apply(NetConfig::default())?;
     let keys = net.keys()?;

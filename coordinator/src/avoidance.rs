@@ -20,6 +20,13 @@ pub trait AvoidanceController: Send {
     fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES];
     /// Forgets any internal state (new episode).
     fn reset(&mut self) {}
+    /// Whether the state's target is the avoidance target (the path point beyond an obstacle
+    /// across the path ahead, where the learned policy's training episodes put their targets:
+    /// [`crate::target::TargetTracker::avoidance_target`]) instead of the tracked target. The
+    /// APF was designed on the tracked target and keeps it.
+    fn targets_beyond_obstacles(&self) -> bool {
+        false
+    }
 }
 
 /// The action vector of the ONNX contract (base 1 x, base 1 y, ..., base 4 y).

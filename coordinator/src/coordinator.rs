@@ -88,7 +88,16 @@ impl Coordinator {
         };
         let target = self.target.advance(dt, snap.mp, reset_by);
         let obstacle = nearest_obstacle(snap);
-        let state = build_state(snap, target.p, &self.prev_action, obstacle);
+        let oac_target = if self
+            .avoidance
+            .as_ref()
+            .is_some_and(|a| a.targets_beyond_obstacles())
+        {
+            self.target.avoidance_target(&target, &snap.obstacles)
+        } else {
+            target.p
+        };
+        let state = build_state(snap, oac_target, &self.prev_action, obstacle);
         let alpha = match (&self.avoidance, obstacle) {
             (Some(_), Some(o)) => {
                 fusion::alpha(state.obstacle(), o.diameter_m, &self.params.fusion)

@@ -16,6 +16,7 @@ use cdpr_proto::keys::Role;
 use cdpr_proto::msg::{BaseCommand, SCHEMA_VERSION};
 
 use crate::avoidance::{Apf, ApfConfig, AvoidanceController};
+use crate::detour::{Detour, DetourConfig};
 use crate::target::{TargetConfig, TargetTracker};
 use crate::ttc::{Ttc, TtcConfig, TtcStatus};
 use crate::{Coordinator, CycleOutput};
@@ -42,6 +43,8 @@ pub enum ControllerKind {
     Ttc,
     /// The TTC fused with the artificial-potential-field avoidance baseline.
     Apf,
+    /// The TTC fused with the scripted detour planner (the learned policy's teacher).
+    Detour,
 }
 
 impl ControllerKind {
@@ -51,6 +54,10 @@ impl ControllerKind {
             ControllerKind::Ttc => None,
             ControllerKind::Apf => Some(Box::new(Apf::new(
                 ApfConfig::default(),
+                &scenario.params.robot,
+            ))),
+            ControllerKind::Detour => Some(Box::new(Detour::new(
+                DetourConfig::default(),
                 &scenario.params.robot,
             ))),
         }

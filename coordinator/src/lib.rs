@@ -13,6 +13,7 @@
 
 pub mod avoidance;
 pub mod coordinator;
+pub mod detour;
 pub mod fusion;
 pub mod in_process;
 pub mod target;

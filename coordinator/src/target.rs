@@ -22,6 +22,12 @@ pub struct TargetConfig {
     /// Margin added to the obstacle's radius and height for the target reset, m (the MP is a
     /// ball; a target on the cylinder's rim is still a collision).
     pub reset_margin_m: f64,
+    /// The avoidance controller's target (see [`TargetTracker::avoidance_target`]) looks this far
+    /// along the path ahead of the MP for an obstacle across it, m.
+    pub avoidance_lookahead_m: f64,
+    /// ... and is put this far beyond the obstacle's far side, m: where the policy's training
+    /// episodes put their targets (0.25-0.50 m beyond, `cdpr_train::env`).
+    pub avoidance_beyond_m: f64,
 }
 
 impl Default for TargetConfig {
@@ -31,6 +37,8 @@ impl Default for TargetConfig {
             projection_window_m: 0.5,
             reset_step_m: 0.01,
             reset_margin_m: 0.05,
+            avoidance_lookahead_m: 1.2,
+            avoidance_beyond_m: 0.35,
         }
     }
 }
@@ -93,6 +101,43 @@ impl TargetTracker {
             s_m: s,
             s_mp_m: self.s_mp_m,
             reset: s > self.s_target_m,
+        }
+    }
+
+    /// The target the avoidance controller sees in its state. The policy was trained on targets
+    /// behind the obstacle (Section IV-C: "a target behind the obstacle such that moving straight
+    /// to it collides"); the tracked target runs only `max_lead_m` ahead of the MP and the
+    /// reset moves it out of a cylinder only once it is inside, when the formation's front is
+    /// already at the obstacle. So when the path within `avoidance_lookahead_m` ahead of the MP
+    /// crosses an obstacle's footprint (radius + margin, whatever its height: over or around is
+    /// the controller's choice), the avoidance target is the path point `avoidance_beyond_m`
+    /// past the crossing; otherwise it is `target`. The TTC keeps tracking `target`.
+    pub fn avoidance_target(&self, target: &Target, obstacles: &[ObstacleState]) -> DVec3 {
+        let m = self.config.reset_margin_m;
+        let end = self.path.length_m();
+        let across = |p: DVec3| {
+            obstacles
+                .iter()
+                .any(|o| (p.truncate() - o.p.truncate()).length() < o.radius_m() + m)
+        };
+        let step = self.config.reset_step_m.max(1e-3);
+        let from = self.s_mp_m.max(0.0);
+        let until = (from + self.config.avoidance_lookahead_m).min(end);
+        let mut s = from;
+        while s < until && !across(self.path.point_at(s)) {
+            s += step;
+        }
+        if s >= until {
+            return target.p;
+        }
+        while s < end && across(self.path.point_at(s)) {
+            s += step;
+        }
+        let s = (s + self.config.avoidance_beyond_m).min(end);
+        if s <= target.s_m {
+            target.p
+        } else {
+            self.path.point_at(s)
         }
     }
 
@@ -164,5 +209,20 @@ mod tests {
         assert_eq!(t.reset(1.5, &[obstacle(1.5, 0.10)]), 1.5);
         // The path ends inside the obstacle: the target stays.
         assert_eq!(t.reset(2.9, &[obstacle(3.0, 0.5)]), 2.9);
+    }
+
+    #[test]
+    fn the_avoidance_target_lies_beyond_an_obstacle_across_the_path_ahead() {
+        let mut t = TargetTracker::new(line(), 0.05, TargetConfig::default());
+        let o = obstacle(1.0, 0.9);
+        // MP at x = 0.3: the obstacle (radius 0.16 + margin 0.05) crosses the path 0.49 m ahead,
+        // within the 1.2 m look-ahead: the target is 0.35 m past its far side (x = 1.21).
+        let target = t.advance(0.02, DVec3::new(0.3, 0.0, 0.26), &[o]);
+        let p = t.avoidance_target(&target, &[o]);
+        assert!((p.x - (1.0 + 0.21 + 0.35)).abs() < 0.011, "{p}");
+        // Nothing within the look-ahead (and no obstacle at all): the tracked target.
+        let far = obstacle(2.8, 0.9);
+        assert_eq!(t.avoidance_target(&target, &[far]), target.p);
+        assert_eq!(t.avoidance_target(&target, &[]), target.p);
     }
 }

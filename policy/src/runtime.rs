@@ -288,6 +288,11 @@ impl AvoidanceController for SacController {
         "sac"
     }
 
+    /// Trained on targets 0.25-0.50 m behind the obstacle (`cdpr_train::env`).
+    fn targets_beyond_obstacles(&self) -> bool {
+        true
+    }
+
     fn reset(&mut self) {
         self.held = [DVec2::ZERO; NUM_BASES];
         self.calls = 0;

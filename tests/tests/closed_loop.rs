@@ -105,3 +105,15 @@ fn the_closed_loop_is_deterministic() {
     assert_eq!(a.summary, b.summary);
     assert_eq!(a.recorder.trace(), b.recorder.trace());
 }
+
+#[test]
+fn the_detour_teacher_goes_around_both_obstacles_of_the_paper() {
+    // The learned policy's teacher, behind the same fusion as any avoidance controller: it
+    // always goes around (over is the APF's and, in the paper, the learned policy's choice).
+    for name in ["low-obstacle", "high-obstacle"] {
+        let s = summary(&shipped(name), ControllerKind::Detour);
+        assert_eq!(s.total_collisions(), 0, "{name}: {s:#?}");
+        assert!(s.reached_goal, "{name}: {s:#?}");
+        assert!(!s.mp_passed_over_obstacle, "{name}: {s:#?}");
+    }
+}

@@ -10,8 +10,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::env::{Env, EnvConfig};
 use crate::sac::{Replay, Sac, SacConfig, Transition};
 
-/// Median wall time of one SAC update (both critics, the policy, the temperature, Polyak), ms,
-/// over `n` updates at `batch` after two warm-up updates.
+/// Median wall time of one SAC update (both critics, the policy with its behaviour-cloning term,
+/// the temperature, Polyak), ms, over `n` updates at `batch` after two warm-up updates.
 pub fn sac_update_ms(batch: usize, n: usize) -> f64 {
     let cfg = SacConfig {
         batch,
@@ -19,6 +19,7 @@ pub fn sac_update_ms(batch: usize, n: usize) -> f64 {
         ..SacConfig::default()
     };
     let mut sac = Sac::new(cfg, 1);
+    sac.bc_weight = 1.0;
     let mut replay = Replay::new(4096);
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     for _ in 0..4096 {
@@ -28,6 +29,8 @@ pub fn sac_update_ms(batch: usize, n: usize) -> f64 {
             r: rng.random_range(-20.0..0.0),
             s2: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
             done: 0.0,
+            teacher: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+            teacher_w: 1.0,
         });
     }
     for _ in 0..2 {

@@ -89,7 +89,7 @@ impl Default for EnvConfig {
     fn default() -> Self {
         Self {
             decision_periods: 5,
-            max_episode_s: 16.0,
+            max_episode_s: 20.0,
             reach_tolerance_m: 0.05,
             formation_radius_m: [0.28, 0.30],
             formation_jitter_m: 0.01,

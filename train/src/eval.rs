@@ -8,6 +8,7 @@
 use std::time::Instant;
 
 use cdpr_coordinator::avoidance::{Apf, ApfConfig, AvoidanceController, to_action};
+use cdpr_coordinator::detour::{Detour, DetourConfig};
 use cdpr_coordinator::ttc::{Ttc, TtcConfig};
 use cdpr_proto::params::Params;
 use cdpr_sim::oac::{ACTION_DIM, OacState, RewardStage, STATE_DIM};
@@ -121,6 +122,42 @@ impl BatchController for ApfController {
         idx.iter()
             .zip(obs)
             .map(|(&i, o)| to_f32(&self.apfs[i].act(&state_of(o))))
+            .collect()
+    }
+}
+
+/// The scripted detour planner (the teacher of training), deciding as often as the policy.
+pub struct DetourController {
+    detour: Detour,
+    decision_periods: u32,
+}
+
+impl DetourController {
+    /// With the default planner settings, deciding every `decision_periods` control periods.
+    pub fn new(params: &Params, decision_periods: u32) -> Self {
+        Self {
+            detour: Detour::new(DetourConfig::default(), &params.robot),
+            decision_periods,
+        }
+    }
+}
+
+impl BatchController for DetourController {
+    fn name(&self) -> String {
+        "detour".into()
+    }
+    fn decision_periods(&self) -> Option<u32> {
+        Some(self.decision_periods)
+    }
+    fn begin(&mut self, _n: usize) {}
+    fn act(
+        &mut self,
+        _idx: &[usize],
+        _envs: &[Env],
+        obs: &[[f32; STATE_DIM]],
+    ) -> Vec<[f32; ACTION_DIM]> {
+        obs.iter()
+            .map(|o| to_f32(&self.detour.velocities(&state_of(o))))
             .collect()
     }
 }

@@ -108,7 +108,19 @@ impl Actor {
     /// (the tanh change of variables in its stable form
     /// `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`).
     pub fn sample(&self, x: Tensor<2>, eps: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let (a, logp, _) = self.sample_with_mean(x, eps);
+        (a, logp)
+    }
+
+    /// [`Actor::sample`], and the deterministic action `tanh(mean)` of the same forward pass
+    /// (the behaviour-cloning term of the policy loss uses it).
+    pub fn sample_with_mean(
+        &self,
+        x: Tensor<2>,
+        eps: Tensor<2>,
+    ) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
         let (mean, log_std) = self.forward(x);
+        let mean_action = mean.clone().tanh();
         let u = mean.add(log_std.clone().exp().mul(eps.clone()));
         let a = u.clone().tanh();
         let half_log_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
@@ -123,7 +135,7 @@ impl Actor {
             .add_scalar(std::f32::consts::LN_2)
             .mul_scalar(2.0);
         let logp = gauss.sub(squash).sum_dim(1);
-        (a, logp)
+        (a, logp, mean_action)
     }
 
     /// The deterministic action `tanh(mean)` in [-1, 1].

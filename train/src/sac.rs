@@ -72,6 +72,10 @@ pub struct Transition {
     pub s2: [f32; STATE_DIM],
     /// 1 if the next state is terminal (no bootstrap), else 0.
     pub done: f32,
+    /// The teacher's action for `s`, in [-1, 1] (see [`Sac::bc_weight`]).
+    pub teacher: [f32; ACTION_DIM],
+    /// 1 if `teacher` holds a label, 0 if not.
+    pub teacher_w: f32,
 }
 
 /// A ring buffer of transitions, stored column by column for cheap batching.
@@ -84,6 +88,8 @@ pub struct Replay {
     r: Vec<f32>,
     s2: Vec<f32>,
     done: Vec<f32>,
+    teacher: Vec<f32>,
+    teacher_w: Vec<f32>,
 }
 
 impl Replay {
@@ -98,6 +104,8 @@ impl Replay {
             r: vec![0.0; capacity],
             s2: vec![0.0; capacity * STATE_DIM],
             done: vec![0.0; capacity],
+            teacher: vec![0.0; capacity * ACTION_DIM],
+            teacher_w: vec![0.0; capacity],
         }
     }
 
@@ -119,6 +127,8 @@ impl Replay {
         self.r[k] = t.r;
         self.s2[k * STATE_DIM..(k + 1) * STATE_DIM].copy_from_slice(&t.s2);
         self.done[k] = t.done;
+        self.teacher[k * ACTION_DIM..(k + 1) * ACTION_DIM].copy_from_slice(&t.teacher);
+        self.teacher_w[k] = t.teacher_w;
         self.next = (k + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -131,6 +141,8 @@ impl Replay {
             r: Vec::with_capacity(idx.len()),
             s2: Vec::with_capacity(idx.len() * STATE_DIM),
             done: Vec::with_capacity(idx.len()),
+            teacher: Vec::with_capacity(idx.len() * ACTION_DIM),
+            teacher_w: Vec::with_capacity(idx.len()),
         };
         for &k in idx {
             b.s.extend_from_slice(&self.s[k * STATE_DIM..(k + 1) * STATE_DIM]);
@@ -138,6 +150,9 @@ impl Replay {
             b.r.push(self.r[k]);
             b.s2.extend_from_slice(&self.s2[k * STATE_DIM..(k + 1) * STATE_DIM]);
             b.done.push(self.done[k]);
+            b.teacher
+                .extend_from_slice(&self.teacher[k * ACTION_DIM..(k + 1) * ACTION_DIM]);
+            b.teacher_w.push(self.teacher_w[k]);
         }
         b
     }
@@ -150,6 +165,8 @@ struct Batch {
     r: Vec<f32>,
     s2: Vec<f32>,
     done: Vec<f32>,
+    teacher: Vec<f32>,
+    teacher_w: Vec<f32>,
 }
 
 /// What one update measured.
@@ -165,6 +182,9 @@ pub struct UpdateStats {
     pub log_prob: f32,
     /// Mean Q of the batch.
     pub q_mean: f32,
+    /// Mean squared distance of the deterministic action from the teacher's, over the labelled
+    /// transitions of the batch (0 without labels).
+    pub bc_loss: f32,
 }
 
 impl UpdateStats {
@@ -176,6 +196,7 @@ impl UpdateStats {
             self.alpha,
             self.log_prob,
             self.q_mean,
+            self.bc_loss,
         ]
         .iter()
         .all(|v| v.is_finite())
@@ -224,6 +245,12 @@ pub struct Sac {
     rng: ChaCha8Rng,
     /// Updates done.
     pub updates: u64,
+    /// Weight of the behaviour-cloning term added to the policy loss: `bc_weight *
+    /// mean(w ||tanh(mean(s)) - a_teacher||^2)` over the batch (w = 1 for labelled transitions).
+    /// It pulls the policy towards a teacher's actions where the critics know no better (SAC
+    /// with demonstrations, as in Nair et al. 2018 and TD3+BC, Fujimoto and Gu 2021); 0: plain
+    /// SAC.
+    pub bc_weight: f32,
 }
 
 impl Sac {
@@ -253,6 +280,7 @@ impl Sac {
             alpha_opt: ScalarAdam::default(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5AC),
             updates: 0,
+            bc_weight: 0.0,
         }
     }
 
@@ -328,6 +356,38 @@ impl Sac {
         self.update_on(b)
     }
 
+    /// One behaviour-cloning step of the policy alone (the imitation phase before SAC): the
+    /// deterministic action's squared distance from the teacher's, over a minibatch of labelled
+    /// transitions. Returns that loss. About a third of a SAC update's work.
+    pub fn bc_update(&mut self, replay: &Replay, lr: f64) -> f32 {
+        let n = self.cfg.batch.min(replay.len());
+        let idx: Vec<usize> = (0..n)
+            .map(|_| self.rng.random_range(0..replay.len()))
+            .collect();
+        let b = replay.gather(&idx);
+        let labelled: f32 = b.teacher_w.iter().sum();
+        if labelled <= 0.0 {
+            return 0.0;
+        }
+        let dev = self.device.clone();
+        let s = tensor2(b.s, n, STATE_DIM, &dev);
+        let teacher = tensor2(b.teacher, n, ACTION_DIM, &dev);
+        let w = tensor2(b.teacher_w, n, 1, &dev);
+        let loss = self
+            .actor
+            .deterministic(s)
+            .sub(teacher)
+            .square()
+            .sum_dim(1)
+            .mul(w)
+            .sum()
+            .div_scalar(labelled);
+        let v = to_vec(loss.clone())[0];
+        let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
+        self.actor = self.actor_opt.step(lr, self.actor.clone(), grads);
+        v
+    }
+
     fn update_on(&mut self, b: Batch) -> UpdateStats {
         let n = b.n;
         let cfg = self.cfg.clone();
@@ -367,14 +427,31 @@ impl Sac {
 
         // Policy, against the updated critics held constant.
         let eps = tensor2(self.gaussian(n), n, ACTION_DIM, &dev);
-        let (a_new, logp) = self.actor.sample(s.clone(), eps);
+        let (a_new, logp, mean_action) = self.actor.sample_with_mean(s.clone(), eps);
         let frozen = self.critics.valid();
         let q_pi = frozen
             .q1
             .forward(s.clone(), a_new.clone())
             .min_pair(frozen.q2.forward(s, a_new));
-        let actor_loss = logp.clone().mul_scalar(alpha).sub(q_pi).mean();
+        let mut actor_loss = logp.clone().mul_scalar(alpha).sub(q_pi).mean();
         let actor_loss_v = to_vec(actor_loss.clone())[0];
+        let labelled: f32 = b.teacher_w.iter().sum();
+        let mut bc_loss_v = 0.0;
+        if labelled > 0.0 {
+            let teacher = tensor2(b.teacher, n, ACTION_DIM, &dev);
+            let w = tensor2(b.teacher_w, n, 1, &dev);
+            let bc = mean_action
+                .sub(teacher)
+                .square()
+                .sum_dim(1)
+                .mul(w)
+                .sum()
+                .div_scalar(labelled);
+            bc_loss_v = to_vec(bc.clone())[0];
+            if self.bc_weight > 0.0 {
+                actor_loss = actor_loss.add(bc.mul_scalar(self.bc_weight));
+            }
+        }
         let log_prob = to_vec(logp.without_autodiff().mean())[0];
         let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
         self.actor = self.actor_opt.step(cfg.lr, self.actor.clone(), grads);
@@ -393,6 +470,7 @@ impl Sac {
             alpha: self.alpha(),
             log_prob,
             q_mean,
+            bc_loss: bc_loss_v,
         }
     }
 }

@@ -16,6 +16,11 @@ use crate::env::{Env, EnvConfig, EpisodeStats};
 use crate::eval::{BatchPolicy, EvalReport, PolicyController, evaluate};
 use crate::nets::{dense, load_dense};
 use crate::sac::{Replay, Sac, SacConfig, Transition, UpdateStats};
+use cdpr_coordinator::avoidance::to_action;
+use cdpr_coordinator::detour::Detour;
+use cdpr_sim::oac::OacState;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 /// Everything a training run is made of. Serialised into the checkpoint, the model's JSON and
 /// the ONNX metadata.
@@ -72,6 +77,33 @@ pub struct TrainConfig {
     pub curriculum_updates: u64,
     /// The curriculum's initial largest offset, m.
     pub curriculum_start_lateral_m: f64,
+    /// Learn with a teacher, the scripted detour planner (`cdpr_coordinator::detour`): it drives
+    /// the warm-up episodes (instead of random actions) and a share of the later ones, and it
+    /// labels every stored state with its action for the behaviour-cloning term of the policy
+    /// loss ([`crate::sac::Sac::bc_weight`]). The critics learn from every transition, the
+    /// teacher's and the policy's alike, on the stage's reward.
+    pub teacher: bool,
+    /// The teacher's settings.
+    pub detour: cdpr_coordinator::detour::DetourConfig,
+    /// Share of new episodes the teacher drives right after the warm-up.
+    pub teacher_share: f64,
+    /// Share it drives after `teacher_decay_updates` (linear in between).
+    pub teacher_share_final: f64,
+    /// Updates over which the teacher's share and the behaviour-cloning weight decay.
+    pub teacher_decay_updates: u64,
+    /// Imitation before SAC: this many behaviour-cloning updates of the policy alone
+    /// ([`crate::sac::Sac::bc_update`]) on the teacher's labels, while the environments are
+    /// driven by the teacher (`teacher_share`) or by the deterministic policy (so that the labels
+    /// cover the states the policy itself reaches: DAgger, Ross et al. 2011). 0: none.
+    pub imitation_updates: u64,
+    /// Behaviour-cloning updates per step of all environments during imitation.
+    pub imitation_updates_per_step: usize,
+    /// Adam learning rate of the imitation updates.
+    pub imitation_lr: f64,
+    /// Weight of the behaviour-cloning term at the start.
+    pub bc_weight: f64,
+    /// Its weight after `teacher_decay_updates` (linear in between).
+    pub bc_weight_final: f64,
     /// The episodes.
     pub env: EnvConfig,
     /// The learner.
@@ -101,6 +133,16 @@ impl Default for TrainConfig {
             potential_margin_m: 0.45,
             curriculum_updates: 0,
             curriculum_start_lateral_m: 3.0,
+            teacher: true,
+            detour: cdpr_coordinator::detour::DetourConfig::default(),
+            teacher_share: 0.5,
+            teacher_share_final: 0.1,
+            teacher_decay_updates: 30_000,
+            imitation_updates: 40_000,
+            imitation_updates_per_step: 4,
+            imitation_lr: 1e-3,
+            bc_weight: 10.0,
+            bc_weight_final: 2.0,
             env: EnvConfig::default(),
             sac: SacConfig::default(),
         }
@@ -157,6 +199,9 @@ pub struct Checkpoint {
     pub log_alpha: f64,
     /// Updates done.
     pub updates: u64,
+    /// Imitation updates done.
+    #[serde(default)]
+    pub bc_updates: u64,
     /// Training episodes finished.
     pub episodes: u64,
     /// Transitions collected.
@@ -260,6 +305,12 @@ pub struct Trainer {
     update_ms: Vec<f32>,
     losses_finite: bool,
     last_stats: UpdateStats,
+    teacher: Option<Detour>,
+    /// Whether the teacher drives each environment's current episode.
+    teacher_drives: Vec<bool>,
+    teacher_episodes: u64,
+    rng: ChaCha8Rng,
+    bc_updates: u64,
 }
 
 fn stage_of(k: u8) -> RewardStage {
@@ -302,6 +353,13 @@ impl Trainer {
             update_ms: Vec::new(),
             losses_finite: true,
             last_stats: UpdateStats::default(),
+            teacher: cfg
+                .teacher
+                .then(|| Detour::new(cfg.detour.clone(), &params.robot)),
+            teacher_drives: vec![cfg.teacher; cfg.envs],
+            teacher_episodes: 0,
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7EAC_4E55),
+            bc_updates: 0,
             cfg,
             params,
         }
@@ -317,6 +375,7 @@ impl Trainer {
         load_layers(t.sac.target.layers_mut(), &ck.target, &inner)?;
         t.sac.log_alpha = ck.log_alpha;
         t.sac.updates = ck.updates;
+        t.bc_updates = ck.bc_updates;
         t.episodes = ck.episodes;
         t.transitions = ck.transitions;
         t.stage = ck.stage;
@@ -355,6 +414,7 @@ impl Trainer {
             target: self.sac.target.layers().into_iter().map(dense).collect(),
             log_alpha: self.sac.log_alpha,
             updates: self.sac.updates,
+            bc_updates: self.bc_updates,
             episodes: self.episodes,
             transitions: self.transitions,
             stage: self.stage,
@@ -370,7 +430,7 @@ impl Trainer {
         let n = self.window.len().max(1) as f64;
         CurvePoint {
             episode: self.episodes,
-            updates: self.sac.updates,
+            updates: self.total_updates(),
             wall_s,
             stage: self.stage,
             mean_return_r2: self.window.iter().map(|e| e.ret_r2).sum::<f64>() / n,
@@ -414,18 +474,79 @@ impl Trainer {
         self.cfg.curriculum_start_lateral_m + f * (end - self.cfg.curriculum_start_lateral_m)
     }
 
+    /// Updates of both kinds (imitation and SAC).
+    pub fn total_updates(&self) -> u64 {
+        self.bc_updates + self.sac.updates
+    }
+
+    /// Whether the run is still imitating the teacher.
+    pub fn imitating(&self) -> bool {
+        self.teacher.is_some() && self.bc_updates < self.cfg.imitation_updates
+    }
+
+    /// Where the teacher's schedule stands: 0 at the end of the warm-up, 1 after
+    /// `teacher_decay_updates`.
+    fn teacher_progress(&self) -> f64 {
+        if self.cfg.teacher_decay_updates == 0 {
+            return 1.0;
+        }
+        (self.sac.updates as f64 / self.cfg.teacher_decay_updates as f64).min(1.0)
+    }
+
+    /// Share of new episodes the teacher drives now.
+    pub fn teacher_share_now(&self) -> f64 {
+        if self.teacher.is_none() {
+            return 0.0;
+        }
+        if self.replay.len() < self.cfg.warmup_transitions {
+            return 1.0;
+        }
+        let f = self.teacher_progress();
+        self.cfg.teacher_share + f * (self.cfg.teacher_share_final - self.cfg.teacher_share)
+    }
+
+    /// The behaviour-cloning weight now.
+    pub fn bc_weight_now(&self) -> f64 {
+        if self.teacher.is_none() {
+            return 0.0;
+        }
+        let f = self.teacher_progress();
+        self.cfg.bc_weight + f * (self.cfg.bc_weight_final - self.cfg.bc_weight)
+    }
+
     /// One step of every environment: act, store the transitions, reset finished episodes.
     fn collect(&mut self) {
         if self.obs.len() != self.envs.len() {
             self.obs = self.envs.iter_mut().map(|e| e.observe()).collect();
         }
         let x = self.sac.normalise(&self.obs);
-        let actions = if self.replay.len() < self.cfg.warmup_transitions {
+        let scale = self.params.robot.v_max_mps as f32;
+        let warming_up = self.replay.len() < self.cfg.warmup_transitions;
+        let mut actions = if warming_up && self.teacher.is_none() {
             self.sac.random_actions(self.obs.len())
         } else {
-            self.sac.act(&x, false)
+            // Imitation labels the policy's own mistakes (DAgger): its mean action.
+            self.sac.act(&x, self.imitating())
         };
-        let scale = self.params.robot.v_max_mps as f32;
+        // The teacher's label of every observation, in the policy's [-1, 1] units.
+        let labels: Vec<Option<[f32; ACTION_DIM]>> = self
+            .obs
+            .iter()
+            .map(|o| {
+                self.teacher.as_ref().map(|t| {
+                    let v = to_action(
+                        &t.velocities(&OacState(std::array::from_fn(|k| f64::from(o[k])))),
+                    );
+                    std::array::from_fn(|k| (v[k] as f32 / scale).clamp(-1.0, 1.0))
+                })
+            })
+            .collect();
+        for (k, a) in actions.iter_mut().enumerate() {
+            if let (true, Some(l)) = (self.teacher_drives[k], labels[k]) {
+                *a = l;
+            }
+        }
+        let share = self.teacher_share_now();
         let (k_phi, gamma) = (self.cfg.potential_per_m, f64::from(self.cfg.sac.gamma));
         let lateral = self.curriculum_lateral_m();
         for (k, env) in self.envs.iter_mut().enumerate() {
@@ -447,14 +568,22 @@ impl Trainer {
                 r: shaped as f32,
                 s2: std::array::from_fn(|j| s2n[j]),
                 done: if r.outcome.terminal() { 1.0 } else { 0.0 },
+                teacher: labels[k].unwrap_or([0.0; ACTION_DIM]),
+                teacher_w: if labels[k].is_some() { 1.0 } else { 0.0 },
             });
             self.transitions += 1;
             if r.outcome.done() {
                 self.episodes += 1;
-                self.window.push_back(*env.stats());
-                if self.window.len() > self.cfg.stage_window {
-                    self.window.pop_front();
+                // The windows (stage switch, curve) measure the policy's own episodes.
+                if self.teacher_drives[k] {
+                    self.teacher_episodes += 1;
+                } else {
+                    self.window.push_back(*env.stats());
+                    if self.window.len() > self.cfg.stage_window {
+                        self.window.pop_front();
+                    }
                 }
+                self.teacher_drives[k] = self.teacher.is_some() && self.rng.random_bool(share);
                 env.set_lateral_offset_m(lateral);
                 env.reset();
                 self.obs[k] = env.observe();
@@ -496,19 +625,32 @@ impl Trainer {
         let wall = |s: &Instant, before: f64| before + s.elapsed().as_secs_f64();
         let mut last_progress = Instant::now();
         let mut next_eval =
-            (self.sac.updates / self.cfg.eval_every_updates + 1) * self.cfg.eval_every_updates;
-        let mut next_ckpt = (self.sac.updates / self.cfg.checkpoint_every_updates + 1)
+            (self.total_updates() / self.cfg.eval_every_updates + 1) * self.cfg.eval_every_updates;
+        let mut next_ckpt = (self.total_updates() / self.cfg.checkpoint_every_updates + 1)
             * self.cfg.checkpoint_every_updates;
         let mut updates_since_log = 0u64;
         loop {
             let w = wall(&start, self.wall_before_s);
-            if self.sac.updates >= self.cfg.max_updates || w >= self.cfg.max_wall_s {
+            if self.total_updates() >= self.cfg.max_updates || w >= self.cfg.max_wall_s {
                 break;
             }
             self.collect();
-            if self.replay.len() >= self.cfg.warmup_transitions {
+            if self.imitating() {
+                if self.replay.len() >= self.cfg.warmup_transitions {
+                    for _ in 0..self.cfg.imitation_updates_per_step {
+                        let t0 = Instant::now();
+                        let bc = self.sac.bc_update(&self.replay, self.cfg.imitation_lr);
+                        self.update_ms.push(t0.elapsed().as_secs_f32() * 1e3);
+                        self.losses_finite &= bc.is_finite();
+                        self.last_stats.bc_loss = bc;
+                        self.bc_updates += 1;
+                        updates_since_log += 1;
+                    }
+                }
+            } else if self.replay.len() >= self.cfg.warmup_transitions {
                 for _ in 0..self.cfg.updates_per_step {
                     let t0 = Instant::now();
+                    self.sac.bc_weight = self.bc_weight_now() as f32;
                     let st = self.sac.update(&self.replay);
                     self.update_ms.push(t0.elapsed().as_secs_f32() * 1e3);
                     self.losses_finite &= st.finite();
@@ -518,40 +660,38 @@ impl Trainer {
             }
             self.maybe_switch_stage();
             let w = wall(&start, self.wall_before_s);
-            if self.sac.updates >= next_eval {
+            if self.total_updates() >= next_eval {
                 next_eval += self.cfg.eval_every_updates;
                 let report = self.evaluate();
                 let better = self.best.is_none_or(|(b, _)| report.success_rate >= b);
-                // Only stage-2 policies are candidates: stage 1 ignores most costs.
-                if self.stage == 2 && better {
-                    self.best = Some((report.success_rate, self.sac.updates));
+                // Candidates: the imitation's policies (the teacher weighs every cost) and stage
+                // 2's; not stage 1's, which ignores most costs.
+                let candidate = self.stage == 2 || self.imitating();
+                if candidate && better {
+                    self.best = Some((report.success_rate, self.total_updates()));
                     self.best_weights = Some(self.weights());
                 }
                 log(&format!(
                     "eval @ {} updates: success {:.3} reach {:.3} collision {:.3} overstretch {:.3} return {:.0}{}",
-                    self.sac.updates,
+                    self.total_updates(),
                     report.success_rate,
                     report.reach_rate,
                     report.collision_rate,
                     report.overstretch_rate,
                     report.mean_return,
-                    if self.stage == 2 && better {
-                        " (best)"
-                    } else {
-                        ""
-                    }
+                    if candidate && better { " (best)" } else { "" }
                 ));
-                let done = self.stage == 2 && report.success_rate >= self.cfg.stop_at_success;
+                let done = candidate && report.success_rate >= self.cfg.stop_at_success;
                 self.evals.push(EvalPoint {
                     episode: self.episodes,
-                    updates: self.sac.updates,
+                    updates: self.total_updates(),
                     wall_s: w,
                     report,
                 });
                 let ck = self.checkpoint(w);
                 save(
                     &ck,
-                    if self.stage == 2 && better {
+                    if candidate && better {
                         self.best_weights.as_ref()
                     } else {
                         None
@@ -561,7 +701,7 @@ impl Trainer {
                     break;
                 }
             }
-            if self.sac.updates >= next_ckpt {
+            if self.total_updates() >= next_ckpt {
                 next_ckpt += self.cfg.checkpoint_every_updates;
                 save(&self.checkpoint(w), None);
             }
@@ -572,17 +712,23 @@ impl Trainer {
                 self.curve.push(p);
                 let st = self.last_stats;
                 log(&format!(
-                    "stage {} | episodes {} | steps {} | updates {} ({:.1}/s) | return r2 {:.0} | reach {:.2} | success {:.2} | alpha {:.3} | q {:.1} | t {:.0}s",
-                    self.stage,
+                    "{} | episodes {} ({} by the teacher) | steps {} | updates {} ({:.1}/s) | return r2 {:.0} | reach {:.2} | success {:.2} | alpha {:.3} | q {:.1} | bc {:.4} | t {:.0}s",
+                    if self.imitating() {
+                        "imitation".to_string()
+                    } else {
+                        format!("stage {}", self.stage)
+                    },
                     self.episodes,
+                    self.teacher_episodes,
                     self.transitions,
-                    self.sac.updates,
+                    self.total_updates(),
                     updates_since_log as f64 / dt,
                     p.mean_return_r2,
                     p.reach_rate,
                     p.success_rate,
                     st.alpha,
                     st.q_mean,
+                    st.bc_loss,
                     w
                 ));
                 updates_since_log = 0;
@@ -598,7 +744,7 @@ impl Trainer {
             .and_then(|(_, u)| self.evals.iter().rev().find(|e| e.updates == u).cloned());
         TrainSummary {
             config: self.cfg.clone(),
-            updates: self.sac.updates,
+            updates: self.total_updates(),
             episodes: self.episodes,
             transitions: self.transitions,
             wall_s: w,

@@ -36,6 +36,8 @@ fn tract_runs_the_export_like_the_training_network() {
             r: -(k as f32 % 7.0),
             s2: *s,
             done: 0.0,
+            teacher: [0.0; cdpr_sim::oac::ACTION_DIM],
+            teacher_w: 0.0,
         });
     }
     for _ in 0..3 {

@@ -1,5 +1,6 @@
-//! A short training run: the loop runs, losses stay finite, the stage switch and the checkpoint
-//! work, and a resumed run goes on from where the checkpoint left it.
+//! A short training run: the loop runs (imitation of the teacher, then SAC), losses stay finite,
+//! the stage switch and the checkpoint work, and a resumed run goes on from where the checkpoint
+//! left it. Without a teacher the run is plain SAC from random warm-up actions.
 
 use cdpr_proto::params::Params;
 use cdpr_train::sac::SacConfig;
@@ -17,6 +18,9 @@ fn tiny(stages: u8) -> TrainConfig {
         eval_episodes: 3,
         checkpoint_every_updates: 25,
         progress_every_s: 0.0,
+        // 20 imitation updates, then 40 SAC updates (stage 1 until SAC update 30).
+        imitation_updates: 20,
+        imitation_updates_per_step: 1,
         sac: SacConfig {
             batch: 32,
             replay_capacity: 10_000,
@@ -27,7 +31,7 @@ fn tiny(stages: u8) -> TrainConfig {
 }
 
 #[test]
-fn a_short_two_stage_run_trains_switches_and_resumes() {
+fn a_short_two_stage_run_imitates_trains_switches_and_resumes() {
     let mut t = Trainer::new(tiny(2), Params::default());
     let mut checkpoints: Vec<Checkpoint> = Vec::new();
     let mut lines = Vec::new();
@@ -50,12 +54,16 @@ fn a_short_two_stage_run_trains_switches_and_resumes() {
     );
     assert!(!summary.curve.is_empty());
     assert_eq!(summary.evals.len(), 1);
+    assert!(
+        lines.iter().any(|l| l.starts_with("imitation")),
+        "{lines:?}"
+    );
     assert!(lines.iter().any(|l| l.starts_with("stage")), "{lines:?}");
     assert!(summary.update_ms_median.is_some_and(|m| m > 0.0));
 
     // Resume from the last checkpoint with a larger budget: the counters go on.
     let ck = checkpoints.last().unwrap().clone();
-    assert_eq!(ck.updates, 60);
+    assert_eq!((ck.bc_updates, ck.updates), (20, 40));
     assert_eq!(ck.stage, 2);
     let json = serde_json::to_string(&ck).unwrap();
     let mut ck: Checkpoint = serde_json::from_str(&json).unwrap();
@@ -99,4 +107,26 @@ fn the_curriculum_narrows_to_the_evaluated_distribution() {
     t.run(|_| {}, |_, _| {});
     // 60 updates > 40: the training episodes are the evaluated ones again.
     assert!((t.curriculum_lateral_m() - cfg.env.lateral_offset_m).abs() < 1e-12);
+}
+
+#[test]
+fn without_a_teacher_the_run_is_plain_sac() {
+    let mut cfg = tiny(2);
+    cfg.teacher = false;
+    let mut t = Trainer::new(cfg, Params::default());
+    let mut lines = Vec::new();
+    let summary = t.run(|l| lines.push(l.to_string()), |_, _| {});
+    assert!(summary.losses_finite);
+    assert_eq!(summary.updates, 60);
+    assert_eq!(summary.stage2_from_update, Some(30));
+    assert!(
+        !lines.iter().any(|l| l.starts_with("imitation")),
+        "{lines:?}"
+    );
+    assert!(
+        lines
+            .iter()
+            .all(|l| !l.starts_with("stage") || l.contains("(0 by the teacher)")),
+        "{lines:?}"
+    );
 }
