@@ -93,9 +93,16 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
             ck.stage
         );
         let mut ck = ck;
-        // Budgets given on the command line extend a resumed run.
+        // Budgets given on the command line extend a resumed run; a configuration file also
+        // sets the imitation's and the behaviour cloning's schedule (a second phase).
         ck.config.max_wall_s = cfg.max_wall_s;
         ck.config.max_updates = cfg.max_updates;
+        if args.config.is_some() {
+            ck.config.imitation_updates = cfg.imitation_updates;
+            ck.config.imitation_lr = cfg.imitation_lr;
+            ck.config.bc_weight = cfg.bc_weight;
+            ck.config.bc_weight_final = cfg.bc_weight_final;
+        }
         Trainer::resume(&ck, params).map_err(|e| anyhow::anyhow!("resume: {e}"))?
     } else {
         Trainer::new(cfg.clone(), params)

@@ -88,13 +88,11 @@ enum EvalControllerArg {
     Detour,
 }
 
-/// The default controller: the learned policy once a model is committed, the APF before.
+/// The default controller: the APF. The committed policy (`models/oac.onnx`) solves its own
+/// episodes (`cdpr eval`) but still touches the obstacles of the paper's two scenarios inside
+/// the fused coordinator (docs/LEARNING.md), so it is not yet what `cdpr demo` shows by default.
 fn default_controller() -> ControllerArg {
-    if Path::new(DEFAULT_MODEL).exists() {
-        ControllerArg::Sac
-    } else {
-        ControllerArg::Apf
-    }
+    ControllerArg::Apf
 }
 
 #[derive(Subcommand)]

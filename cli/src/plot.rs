@@ -429,10 +429,15 @@ pub fn training_curves(runs: &[cdpr_train::trainer::TrainSummary]) -> String {
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{W}\" height=\"490\" font-family=\"DejaVu Sans, sans-serif\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
     );
     let label = |r: &cdpr_train::trainer::TrainSummary| {
-        if r.config.stages >= 2 {
-            "two-stage (r1, then r2)".to_string()
+        let stages = if r.config.stages >= 2 {
+            "two-stage (r1, then r2)"
         } else {
-            "one-stage (r2 only)".to_string()
+            "one-stage (r2 only)"
+        };
+        if r.config.teacher && r.config.imitation_updates > 0 {
+            format!("{stages}, imitating the teacher first")
+        } else {
+            format!("{stages}, plain SAC")
         }
     };
     let max_ep = runs

@@ -14,7 +14,7 @@ fn coordinator(args: &[&str]) -> std::process::Output {
 fn refuses_bad_arguments() {
     let out = coordinator(&["scenarios/straight.toml", "--controller", "magic"]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("expected ttc, apf or sac"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected ttc, apf, detour or sac"));
     // A policy file that is missing or not a policy is refused before the node joins the
     // network, with the file's name.
     let out = coordinator(&[

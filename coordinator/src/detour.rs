@@ -18,6 +18,14 @@
 //!    moves them least.
 //! 3. Base velocity = MP velocity + `k_shape` x (slot - base), all four scaled down together so
 //!    that none exceeds the speed limit (the formation keeps its shape while it slows).
+//!
+//! With `over` (off by default), an obstacle low enough for the MP to clear is passed over
+//! instead: the formation lines up with the obstacle's centre, spreads into a rectangle wide
+//! across the path (lifting the MP), passes with the bases on both sides, and closes again past
+//! it. It solves every static low obstacle of the training episodes but only 42 of 59 low
+//! obstacles overall (seeds of `cdpr eval --seed 11`): a low obstacle still moving while the
+//! bases straddle it walks into one of them, and the state (one snapshot) does not say which
+//! obstacles move.
 
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::params::RobotParams;
@@ -56,6 +64,20 @@ pub struct DetourConfig {
     /// Above this mean speed of the previous decision the detour keeps the side the formation
     /// is moving to, m/s.
     pub commit_speed_mps: f64,
+    /// Pass over obstacles low enough (else every obstacle is gone around).
+    pub over: bool,
+    /// Clearance of the MP's bottom above an obstacle it passes over, m.
+    pub over_clearance_m: f64,
+    /// Largest formation radius for passing over (the cables reach 0.70 m), m.
+    pub over_max_radius_m: f64,
+    /// The formation spreads (lifting the MP) once the obstacle's surface is this close, m.
+    pub over_lift_m: f64,
+    /// Angle of each base from the direction of travel while passing over, degrees (a
+    /// rectangle wide across the path: the obstacle passes between the bases).
+    pub over_angle_deg: f64,
+    /// The MP goes this far past the obstacle's far side before the formation closes again
+    /// (the rear cables must be clear of the obstacle as the MP sinks), m.
+    pub over_pass_m: f64,
     /// Smallest distance between neighbouring bases, centre to centre, m (the bases' boxes,
     /// 0.30 x 0.20, never touch beyond their diagonal, 0.36).
     pub min_spacing_m: f64,
@@ -76,6 +98,12 @@ impl Default for DetourConfig {
             spread_m: 0.07,
             min_spacing_m: 0.41,
             commit_speed_mps: 0.06,
+            over: false,
+            over_clearance_m: 0.06,
+            over_max_radius_m: 0.55,
+            over_lift_m: 0.7,
+            over_angle_deg: 65.0,
+            over_pass_m: 0.35,
         }
     }
 }
@@ -136,6 +164,19 @@ pub fn path_around_disk_on(t: DVec2, c: DVec2, r: f64, side: Option<f64>) -> (DV
     ((q - p).normalize_or_zero(), tp + tt + r * arc)
 }
 
+/// What a planner wants: the MP's velocity and the formation's circle and slot angles
+/// (counter-clockwise).
+struct Plan {
+    v_mp: DVec2,
+    radius: f64,
+    slots: [f64; NUM_BASES],
+}
+
+/// The MP's height: the bases stand on the ground, so it is minus their z in F_M.
+fn mp_height(state: &OacState) -> f64 {
+    -(0..NUM_BASES).map(|i| state.base(i).z).sum::<f64>() / NUM_BASES as f64
+}
+
 /// Angle wrapped into (-pi, pi].
 fn wrap(a: f64) -> f64 {
     let mut a = a.rem_euclid(TAU);
@@ -163,17 +204,95 @@ impl Detour {
 
     /// The four velocities for a state (plain function; see the module's description).
     pub fn velocities(&self, state: &OacState) -> [DVec2; NUM_BASES] {
+        let plan = self
+            .plan_over(state)
+            .unwrap_or_else(|| self.plan_around(state));
+        self.drive(state, plan)
+    }
+
+    /// Whether the MP can pass over an obstacle of height `h`.
+    fn can_pass_over(&self, h: f64) -> bool {
         let c = &self.config;
-        let v_max = self.robot.v_max_mps;
+        let top = self.robot.anchor_height_m
+            - (self.robot.cable_length_m.powi(2) - c.over_max_radius_m.powi(2))
+                .max(0.0)
+                .sqrt();
+        c.over && h + self.robot.mp_radius_m + c.over_clearance_m <= top
+    }
+
+    /// Passing over a low obstacle: the MP heads over the obstacle's centre while the bases
+    /// spread into a rectangle wide across the path (lifting the MP over the top, the bases
+    /// passing on both sides), goes `over_pass_m` past its far side, waits there while the
+    /// formation closes to the target's height, then goes to the target. `None`: the obstacle
+    /// is too high, or behind and the formation closed.
+    fn plan_over(&self, state: &OacState) -> Option<Plan> {
+        let c = &self.config;
+        let h = state.height_m();
+        if !self.can_pass_over(h) {
+            return None;
+        }
+        let t3 = state.target();
+        let t = t3.truncate();
+        let o = state.obstacle().truncate();
+        let r_o = 0.5 * state.diameter_m();
+        let mp_z = mp_height(state);
+        let target_z = mp_z + t3.z;
+        let r_nom = self.radius_for(target_z);
+        // Along the line from the obstacle to the target (steady while the MP overshoots the
+        // target to close the formation), how far the MP is past the obstacle's centre.
+        let d = (t - o).try_normalize()?;
+        let past = -o.dot(d);
+        let passed = past >= r_o + c.over_pass_m - 0.05;
+        let high = mp_z > target_z + 0.02;
+        if passed && !high {
+            return None;
+        }
+        let surface = o.length() - r_o;
+        let lift = self.radius_for(h + self.robot.mp_radius_m + c.over_clearance_m + 0.02);
+        let (v_mp, radius, dir) = if passed {
+            // Past it: hold while the formation closes and the MP sinks.
+            (DVec2::ZERO, r_nom, d)
+        } else {
+            let open = ((c.over_lift_m - surface) / 0.25).clamp(0.0, 1.0);
+            let radius = r_nom + open * (lift.min(c.over_max_radius_m) - r_nom).max(0.0);
+            // Along the line through the obstacle's centre to a point past its far side: the
+            // sideways offset from that line is closed first (the bases pass on both sides),
+            // the MP slowing down ahead while it is off.
+            let lat = (-o).dot(d.perp());
+            let to_go = (r_o + c.over_pass_m + 0.05 - past).max(0.0);
+            let aligned = (1.0 - lat.abs() / 0.08).clamp(0.0, 1.0);
+            let forward = if past < -(r_o + 0.1) { aligned } else { 1.0 };
+            // Not yet high enough to clear the top: do not come closer.
+            let clear = mp_z - self.robot.mp_radius_m >= h + 0.5 * c.over_clearance_m;
+            let fwd = if !clear && surface < 0.15 {
+                0.0
+            } else {
+                forward * c.cruise_mps.min(c.k_target_per_s * to_go)
+            };
+            let v = d * fwd - d.perp() * (c.k_shape_per_s * lat);
+            (v, radius, d)
+        };
+        let phi = c
+            .over_angle_deg
+            .to_radians()
+            .min((0.5 * c.min_spacing_m / radius).clamp(-1.0, 1.0).acos());
+        let th = dir.y.atan2(dir.x);
+        Some(Plan {
+            v_mp,
+            radius,
+            slots: [th - PI + phi, th - phi, th + phi, th + PI - phi],
+        })
+    }
+
+    /// Going round: see the module's description.
+    fn plan_around(&self, state: &OacState) -> Plan {
+        let c = &self.config;
         let t3 = state.target();
         let t = t3.truncate();
         let o3 = state.obstacle();
         let o = o3.truncate();
         let r_o = 0.5 * state.diameter_m();
-        let bases: [DVec2; NUM_BASES] = std::array::from_fn(|i| state.base(i).truncate());
-        // Heights: the bases stand on the ground, so the MP is -z of a base in F_M.
-        let mp_z = -(0..NUM_BASES).map(|i| state.base(i).z).sum::<f64>() / NUM_BASES as f64;
-        let target_z = mp_z + t3.z;
+        let target_z = mp_height(state) + t3.z;
 
         // 1. The MP's path. The side of the detour: the one the formation is already moving to
         // (its mean velocity of the previous decision, which is part of the state), else the
@@ -181,7 +300,8 @@ impl Detour {
         // two when the obstacle is dead ahead.
         // The disk never reaches out past the MP itself (an MP already closer, e.g. coming back
         // to a path that runs past the obstacle, keeps its distance instead of being pushed out
-        // and round again), nor closer to the obstacle than `min_clearance_m`, and always leaves the target outside.
+        // and round again), nor closer to the obstacle than `min_clearance_m`, and always
+        // leaves the target outside.
         let disk = (r_o + c.clearance_m)
             .min(o.length() - 0.02)
             .max(r_o + c.min_clearance_m)
@@ -212,8 +332,24 @@ impl Detour {
             .max(0.5 * PI);
         let step = (TAU - gap) / 3.0;
         let theta_o = o.y.atan2(o.x);
-        let slots: [f64; NUM_BASES] =
-            std::array::from_fn(|k| theta_o + 0.5 * gap + step * k as f64);
+        Plan {
+            v_mp,
+            radius,
+            slots: std::array::from_fn(|k| theta_o + 0.5 * gap + step * k as f64),
+        }
+    }
+
+    /// Base velocities for a plan: each base to its slot (the cyclic assignment that moves the
+    /// bases least), on top of the MP's velocity, all four scaled down together.
+    fn drive(&self, state: &OacState, plan: Plan) -> [DVec2; NUM_BASES] {
+        let c = &self.config;
+        let v_max = self.robot.v_max_mps;
+        let Plan {
+            v_mp,
+            radius,
+            slots,
+        } = plan;
+        let bases: [DVec2; NUM_BASES] = std::array::from_fn(|i| state.base(i).truncate());
         let angles: [f64; NUM_BASES] = std::array::from_fn(|i| bases[i].y.atan2(bases[i].x));
         let cost = |shift: usize| -> f64 {
             (0..NUM_BASES)

@@ -77,6 +77,33 @@ fn finite3(v: DVec3, what: &'static str) -> Result<(), MessageError> {
     }
 }
 
+/// The header of a [`StateSnapshot`] (the same JSON, decoded without its positions): all a
+/// base agent needs to tell a live state stream from a stale one. Four agents decode every
+/// state at 50 Hz next to the coordinator, on the same machine in simulation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StateStamp {
+    /// [`SCHEMA_VERSION`].
+    pub schema: u32,
+    /// Sequence number of the snapshot.
+    pub seq: u64,
+    /// Time of the measurement, s.
+    pub t_s: f64,
+}
+
+impl Message for StateStamp {
+    fn schema(&self) -> u32 {
+        self.schema
+    }
+
+    fn check(&self) -> Result<(), MessageError> {
+        if self.t_s.is_finite() {
+            Ok(())
+        } else {
+            Err(MessageError::NonFinite("t_s"))
+        }
+    }
+}
+
 /// One obstacle as seen by motion capture: a vertical cylinder standing on the ground.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ObstacleState {
@@ -384,6 +411,25 @@ mod tests {
         let text = std::str::from_utf8(&bytes).unwrap();
         assert!(text.contains("\"v_mps\":[0.1,-0.05]"), "{text}");
         assert_eq!(BaseCommand::from_json(&bytes).unwrap(), c);
+    }
+
+    #[test]
+    fn a_state_stamp_reads_the_header_of_a_snapshot() {
+        let snap = StateSnapshot {
+            schema: SCHEMA_VERSION,
+            seq: 41,
+            t_s: 0.82,
+            mp: DVec3::new(0.0, 0.0, 0.26),
+            bases: [DVec3::ZERO; NUM_BASES],
+            obstacles: vec![],
+        };
+        let st = StateStamp::from_json(&snap.to_json()).unwrap();
+        assert_eq!((st.seq, st.t_s), (41, 0.82));
+        let mut old = snap.clone();
+        old.schema = SCHEMA_VERSION + 1;
+        assert!(StateStamp::from_json(&old.to_json()).is_err());
+        assert!(StateStamp::from_json(b"{\"schema\":1,\"seq\":2}").is_err());
+        assert!(StateStamp::from_json(b"not json").is_err());
     }
 
     #[test]

@@ -117,3 +117,24 @@ fn the_detour_teacher_goes_around_both_obstacles_of_the_paper() {
         assert!(!s.mp_passed_over_obstacle, "{name}: {s:#?}");
     }
 }
+
+#[test]
+fn the_teachers_over_mode_passes_over_the_low_obstacle() {
+    // Off in training (it fails on low obstacles that are still moving when the bases straddle
+    // them, docs/LEARNING.md), measured here on the paper's low experiment.
+    use cdpr_coordinator::detour::{Detour, DetourConfig};
+    for (name, over) in [("low-obstacle", true), ("high-obstacle", false)] {
+        let sc = shipped(name);
+        let cfg = DetourConfig {
+            over: true,
+            ..DetourConfig::default()
+        };
+        let oac = Detour::new(cfg, &sc.params.robot);
+        let s = cdpr_coordinator::in_process::run_with(&sc, Some(Box::new(oac)), false, |_| {})
+            .unwrap()
+            .summary;
+        assert_eq!(s.total_collisions(), 0, "{name}: {s:#?}");
+        assert!(s.reached_goal, "{name}: {s:#?}");
+        assert_eq!(s.mp_passed_over_obstacle, over, "{name}: {s:#?}");
+    }
+}

@@ -10,7 +10,7 @@ use cdpr_base_agent::hardware::{DryRun, Motors};
 use cdpr_base_agent::{AgentConfig, AgentCore};
 use cdpr_net::NetConfig;
 use cdpr_proto::keys::Role;
-use cdpr_proto::msg::{AgentMode, AppliedVelocity, Message, SCHEMA_VERSION, StateSnapshot};
+use cdpr_proto::msg::{AgentMode, AppliedVelocity, Message, SCHEMA_VERSION, StateStamp};
 use clap::{Parser, ValueEnum};
 use glam::DVec2;
 use serde::Deserialize;
@@ -160,7 +160,7 @@ async fn main() -> Result<()> {
             }
             s = state_sub.recv_async() => {
                 let Ok(s) = s else { break };
-                if let Ok(st) = StateSnapshot::from_json(&s.payload().to_bytes()) {
+                if let Ok(st) = StateStamp::from_json(&s.payload().to_bytes()) {
                     last_state = (st.seq, st.t_s);
                     core.on_state(now(last_state));
                     if lockstep {
