@@ -8,7 +8,7 @@ use cdpr_policy::{PolicyWeights, SacPolicy, onnx};
 use cdpr_proto::params::Params;
 use cdpr_train::env::{EnvConfig, EpisodeStats};
 use cdpr_train::eval::{
-    ApfController, BatchController, DetourController, EvalReport, PolicyController, TtcController,
+    ApfController, BatchController, EvalReport, PolicyController, TtcController, detour_controller,
     evaluate, progress_bar,
 };
 use cdpr_train::trainer::{Checkpoint, RunPaths, TrainConfig, TrainSummary, Trainer};
@@ -206,9 +206,7 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
         }
         EvalController::Apf => Box::new(ApfController::new(&params)),
         EvalController::Ttc => Box::new(TtcController::new(&params)),
-        EvalController::Detour => {
-            Box::new(DetourController::new(&params, env_cfg.decision_periods))
-        }
+        EvalController::Detour => Box::new(detour_controller(&params, env_cfg.decision_periods)),
     };
     if args.nominal {
         env_cfg = env_cfg.nominal();

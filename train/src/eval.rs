@@ -126,39 +126,22 @@ impl BatchController for ApfController {
     }
 }
 
-/// The scripted detour planner (the teacher of training), deciding as often as the policy.
-pub struct DetourController {
-    detour: Detour,
-    decision_periods: u32,
-}
-
-impl DetourController {
-    /// With the default planner settings, deciding every `decision_periods` control periods.
-    pub fn new(params: &Params, decision_periods: u32) -> Self {
-        Self {
-            detour: Detour::new(DetourConfig::default(), &params.robot),
-            decision_periods,
-        }
-    }
-}
-
-impl BatchController for DetourController {
-    fn name(&self) -> String {
-        "detour".into()
-    }
-    fn decision_periods(&self) -> Option<u32> {
-        Some(self.decision_periods)
-    }
-    fn begin(&mut self, _n: usize) {}
-    fn act(
-        &mut self,
-        _idx: &[usize],
-        _envs: &[Env],
-        obs: &[[f32; STATE_DIM]],
-    ) -> Vec<[f32; ACTION_DIM]> {
+/// The scripted detour planner (the teacher of training) is a policy of the state too.
+impl BatchPolicy for Detour {
+    fn act_batch(&mut self, obs: &[[f32; STATE_DIM]]) -> Vec<[f32; ACTION_DIM]> {
         obs.iter()
-            .map(|o| to_f32(&self.detour.velocities(&state_of(o))))
+            .map(|o| to_f32(&self.velocities(&state_of(o))))
             .collect()
+    }
+}
+
+/// The detour planner with its default settings as an evaluation controller, deciding every
+/// `decision_periods` control periods like the policy it teaches.
+pub fn detour_controller(params: &Params, decision_periods: u32) -> PolicyController<Detour> {
+    PolicyController {
+        policy: Detour::new(DetourConfig::default(), &params.robot),
+        decision_periods,
+        name: "detour".into(),
     }
 }
 

@@ -4,7 +4,7 @@
 
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor};
 use cdpr_policy::Normaliser;
 use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
 use rand::{Rng, SeedableRng};
@@ -203,6 +203,27 @@ impl UpdateStats {
     }
 }
 
+/// The behaviour-cloning loss: `mean(w ||action - teacher||^2)` over the labelled rows of a
+/// batch (`teacher` row-major [n, 8], `w` 1 or 0 per row); `None` without a label.
+fn bc_loss(action: Tensor<2>, teacher: Vec<f32>, w: Vec<f32>, dev: &Device) -> Option<Tensor<1>> {
+    let labelled: f32 = w.iter().sum();
+    if labelled <= 0.0 {
+        return None;
+    }
+    let n = w.len();
+    let teacher = tensor2(teacher, n, ACTION_DIM, dev);
+    let w = tensor2(w, n, 1, dev);
+    Some(
+        action
+            .sub(teacher)
+            .square()
+            .sum_dim(1)
+            .mul(w)
+            .sum()
+            .div_scalar(labelled),
+    )
+}
+
 /// Adam for one scalar (the entropy temperature's log).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct ScalarAdam {
@@ -348,40 +369,29 @@ impl Sac {
     /// One gradient step of the critics, the policy and the temperature, and the Polyak update,
     /// on a minibatch drawn from `replay`.
     pub fn update(&mut self, replay: &Replay) -> UpdateStats {
+        let b = self.sample(replay);
+        self.update_on(b)
+    }
+
+    /// A uniform minibatch of `batch` transitions (fewer while the buffer holds fewer).
+    fn sample(&mut self, replay: &Replay) -> Batch {
         let n = self.cfg.batch.min(replay.len());
         let idx: Vec<usize> = (0..n)
             .map(|_| self.rng.random_range(0..replay.len()))
             .collect();
-        let b = replay.gather(&idx);
-        self.update_on(b)
+        replay.gather(&idx)
     }
 
     /// One behaviour-cloning step of the policy alone (the imitation phase before SAC): the
     /// deterministic action's squared distance from the teacher's, over a minibatch of labelled
     /// transitions. Returns that loss. About a third of a SAC update's work.
     pub fn bc_update(&mut self, replay: &Replay, lr: f64) -> f32 {
-        let n = self.cfg.batch.min(replay.len());
-        let idx: Vec<usize> = (0..n)
-            .map(|_| self.rng.random_range(0..replay.len()))
-            .collect();
-        let b = replay.gather(&idx);
-        let labelled: f32 = b.teacher_w.iter().sum();
-        if labelled <= 0.0 {
-            return 0.0;
-        }
+        let b = self.sample(replay);
         let dev = self.device.clone();
-        let s = tensor2(b.s, n, STATE_DIM, &dev);
-        let teacher = tensor2(b.teacher, n, ACTION_DIM, &dev);
-        let w = tensor2(b.teacher_w, n, 1, &dev);
-        let loss = self
-            .actor
-            .deterministic(s)
-            .sub(teacher)
-            .square()
-            .sum_dim(1)
-            .mul(w)
-            .sum()
-            .div_scalar(labelled);
+        let s = tensor2(b.s, b.n, STATE_DIM, &dev);
+        let Some(loss) = bc_loss(self.actor.deterministic(s), b.teacher, b.teacher_w, &dev) else {
+            return 0.0;
+        };
         let v = to_vec(loss.clone())[0];
         let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
         self.actor = self.actor_opt.step(lr, self.actor.clone(), grads);
@@ -435,18 +445,8 @@ impl Sac {
             .min_pair(frozen.q2.forward(s, a_new));
         let mut actor_loss = logp.clone().mul_scalar(alpha).sub(q_pi).mean();
         let actor_loss_v = to_vec(actor_loss.clone())[0];
-        let labelled: f32 = b.teacher_w.iter().sum();
         let mut bc_loss_v = 0.0;
-        if labelled > 0.0 {
-            let teacher = tensor2(b.teacher, n, ACTION_DIM, &dev);
-            let w = tensor2(b.teacher_w, n, 1, &dev);
-            let bc = mean_action
-                .sub(teacher)
-                .square()
-                .sum_dim(1)
-                .mul(w)
-                .sum()
-                .div_scalar(labelled);
+        if let Some(bc) = bc_loss(mean_action, b.teacher, b.teacher_w, &dev) {
             bc_loss_v = to_vec(bc.clone())[0];
             if self.bc_weight > 0.0 {
                 actor_loss = actor_loss.add(bc.mul_scalar(self.bc_weight));

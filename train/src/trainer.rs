@@ -16,9 +16,7 @@ use crate::env::{Env, EnvConfig, EpisodeStats};
 use crate::eval::{BatchPolicy, EvalReport, PolicyController, evaluate};
 use crate::nets::{dense, load_dense};
 use crate::sac::{Replay, Sac, SacConfig, Transition, UpdateStats};
-use cdpr_coordinator::avoidance::to_action;
 use cdpr_coordinator::detour::Detour;
-use cdpr_sim::oac::OacState;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -313,6 +311,11 @@ pub struct Trainer {
     bc_updates: u64,
 }
 
+/// `a` at `f = 0`, `b` at `f = 1`, linear in between (the run's schedules).
+fn lerp(a: f64, b: f64, f: f64) -> f64 {
+    a + f * (b - a)
+}
+
 fn stage_of(k: u8) -> RewardStage {
     if k == 1 {
         RewardStage::One
@@ -471,7 +474,7 @@ impl Trainer {
             return end;
         }
         let f = (self.sac.updates as f64 / self.cfg.curriculum_updates as f64).min(1.0);
-        self.cfg.curriculum_start_lateral_m + f * (end - self.cfg.curriculum_start_lateral_m)
+        lerp(self.cfg.curriculum_start_lateral_m, end, f)
     }
 
     /// Updates of both kinds (imitation and SAC).
@@ -501,8 +504,11 @@ impl Trainer {
         if self.replay.len() < self.cfg.warmup_transitions {
             return 1.0;
         }
-        let f = self.teacher_progress();
-        self.cfg.teacher_share + f * (self.cfg.teacher_share_final - self.cfg.teacher_share)
+        lerp(
+            self.cfg.teacher_share,
+            self.cfg.teacher_share_final,
+            self.teacher_progress(),
+        )
     }
 
     /// The behaviour-cloning weight now.
@@ -510,8 +516,11 @@ impl Trainer {
         if self.teacher.is_none() {
             return 0.0;
         }
-        let f = self.teacher_progress();
-        self.cfg.bc_weight + f * (self.cfg.bc_weight_final - self.cfg.bc_weight)
+        lerp(
+            self.cfg.bc_weight,
+            self.cfg.bc_weight_final,
+            self.teacher_progress(),
+        )
     }
 
     /// One step of every environment: act, store the transitions, reset finished episodes.
@@ -529,18 +538,14 @@ impl Trainer {
             self.sac.act(&x, self.imitating())
         };
         // The teacher's label of every observation, in the policy's [-1, 1] units.
-        let labels: Vec<Option<[f32; ACTION_DIM]>> = self
-            .obs
-            .iter()
-            .map(|o| {
-                self.teacher.as_ref().map(|t| {
-                    let v = to_action(
-                        &t.velocities(&OacState(std::array::from_fn(|k| f64::from(o[k])))),
-                    );
-                    std::array::from_fn(|k| (v[k] as f32 / scale).clamp(-1.0, 1.0))
-                })
-            })
-            .collect();
+        let labels: Vec<Option<[f32; ACTION_DIM]>> = match self.teacher.as_mut() {
+            Some(t) => t
+                .act_batch(&self.obs)
+                .into_iter()
+                .map(|v| Some(v.map(|x| (x / scale).clamp(-1.0, 1.0))))
+                .collect(),
+            None => vec![None; self.obs.len()],
+        };
         for (k, a) in actions.iter_mut().enumerate() {
             if let (true, Some(l)) = (self.teacher_drives[k], labels[k]) {
                 *a = l;

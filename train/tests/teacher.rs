@@ -6,14 +6,14 @@ use cdpr_coordinator::detour::{Detour, DetourConfig};
 use cdpr_proto::params::Params;
 use cdpr_sim::oac::{ACTION_DIM, OacState, RewardStage};
 use cdpr_train::env::{Env, EnvConfig};
-use cdpr_train::eval::{DetourController, evaluate};
+use cdpr_train::eval::{detour_controller, evaluate};
 use cdpr_train::sac::{Replay, Sac, SacConfig, Transition};
 
 #[test]
 fn the_teacher_solves_the_training_episodes() {
     let params = Params::default();
     let cfg = EnvConfig::default();
-    let mut ctrl = DetourController::new(&params, cfg.decision_periods);
+    let mut ctrl = detour_controller(&params, cfg.decision_periods);
     let (r, _) = evaluate(&mut ctrl, &cfg, &params, 100, 424_242, 50, |_, _| {});
     // Measured 0.994 on 500 episodes (`cdpr eval --controller detour`).
     assert!(r.success_rate >= 0.95, "{r:#?}");
