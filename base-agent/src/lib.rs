@@ -38,7 +38,9 @@ pub struct AgentConfig {
     pub stop_decel_mps2: f64,
     /// The command stream has lapsed when no valid command arrived for this long, s.
     pub command_timeout_s: f64,
-    /// The shared state is stale when no snapshot arrived for this long, s.
+    /// The shared state is stale when no newer snapshot was seen for this long, s: either
+    /// directly ([`AgentCore::on_state`]) or through the commands, each of which names the
+    /// snapshot it was computed from (`state_seq`).
     pub state_timeout_s: f64,
 }
 
@@ -125,6 +127,8 @@ pub struct AgentCore {
     command: Option<BaseCommand>,
     last_command_at_s: Option<f64>,
     last_state_at_s: Option<f64>,
+    /// The newest snapshot a command was computed from.
+    last_state_seq: u64,
     required_peers: BTreeSet<Role>,
     alive_peers: BTreeSet<Role>,
     applied: DVec2,
@@ -145,6 +149,7 @@ impl AgentCore {
             command: None,
             last_command_at_s: None,
             last_state_at_s: None,
+            last_state_seq: 0,
             required_peers: peers
                 .into_iter()
                 .filter(|r| *r != Role::Base(base_id))
@@ -156,6 +161,11 @@ impl AgentCore {
             shutdown: false,
             status_seq: 0,
         }
+    }
+
+    /// A peer this agent needs is missing (its liveliness token is gone or never came).
+    pub fn peer_missing(&self) -> bool {
+        !self.required_peers.is_subset(&self.alive_peers)
     }
 
     /// The mode.
@@ -233,10 +243,17 @@ impl AgentCore {
         self.last_seq = c.seq;
         self.command = Some(c);
         self.last_command_at_s = Some(now_s);
+        // A command computed from a newer snapshot shows that the shared state is moving on; a
+        // coordinator that keeps commanding from the same snapshot does not.
+        if c.state_seq > self.last_state_seq {
+            self.last_state_seq = c.state_seq;
+            self.last_state_at_s = Some(now_s);
+        }
         Ok(())
     }
 
-    /// A state snapshot arrived at agent time `now_s`.
+    /// A state snapshot arrived at agent time `now_s` (an agent that subscribes to the state
+    /// itself; without it, the commands' `state_seq` tells the state's freshness).
     pub fn on_state(&mut self, now_s: f64) {
         self.last_state_at_s = Some(now_s);
     }

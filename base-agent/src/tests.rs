@@ -132,12 +132,21 @@ fn stops_within_bound(
     lose(&mut a);
     let lost_at = t;
     let mut seq = 1000;
+    // The snapshot the commands are computed from: it moves on only while the state does.
+    let mut state_seq = 1000;
     while a.applied() != DVec2::ZERO {
         if keep_state {
             a.on_state(t);
+            state_seq += 1;
         }
         if keep_cmds {
-            let _ = a.on_command(cmd(seq, t, v), t);
+            let _ = a.on_command(
+                BaseCommand {
+                    state_seq,
+                    ..cmd(seq, t, v)
+                },
+                t,
+            );
             seq += 1;
         }
         a.tick(t, DT);
@@ -161,7 +170,7 @@ fn stops_on_its_own_when_anything_is_lost() {
         stops_within_bound(agent(), |_| {}, true, false),
         StopReason::CommandLapsed
     );
-    // State goes stale (commands still arriving).
+    // State goes stale (commands still arriving, all computed from the last snapshot).
     assert_eq!(
         stops_within_bound(agent(), |_| {}, false, true),
         StopReason::StateStale
@@ -179,6 +188,42 @@ fn stops_on_its_own_when_anything_is_lost() {
         stops_within_bound(agent(), AgentCore::shutdown, true, true),
         StopReason::Shutdown
     );
+}
+
+#[test]
+fn commands_from_newer_snapshots_keep_the_state_fresh_without_a_state_subscription() {
+    // The real-time agent does not subscribe to the state: each command names its snapshot.
+    let mut a = agent();
+    let v = DVec2::new(0.1, 0.0);
+    let mut t = 0.0;
+    for k in 1..=50 {
+        a.on_command(cmd(k, t, v), t).unwrap();
+        a.tick(t, DT);
+        t += DT;
+    }
+    assert_eq!(a.mode(), AgentMode::Running);
+    assert!((a.applied() - v).length() < 1e-12);
+    // The coordinator goes on commanding from snapshot 50 (its state input froze): stale.
+    let frozen_at = t;
+    for k in 51.. {
+        if a.mode() == AgentMode::Stopped {
+            break;
+        }
+        assert!(t - frozen_at < 1.0, "never stopped");
+        a.on_command(
+            BaseCommand {
+                state_seq: 50,
+                ..cmd(k, t, v)
+            },
+            t,
+        )
+        .unwrap();
+        a.tick(t, DT);
+        t += DT;
+    }
+    assert_eq!(a.mode(), AgentMode::Stopped);
+    assert_eq!(a.stop_reason(), Some(&StopReason::StateStale));
+    assert!(t - frozen_at <= AgentConfig::default().worst_stop_time_s() + 2.0 * DT);
 }
 
 #[test]

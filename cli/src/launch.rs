@@ -1,7 +1,7 @@
 //! The localhost launcher of the distributed system: the sim node, four base agents and the
 //! coordinator as separate processes, in Zenoh peer mode with multicast scouting off and
-//! explicit endpoints (each process listens on its own free port and connects to every other:
-//! a full mesh, no router), under a unique key prefix.
+//! explicit endpoints (each process listens on its own free port and connects to every one
+//! started before it: a full mesh, no router), under a unique key prefix.
 //!
 //! The children run in their own process group, so a Ctrl-C at the terminal reaches only the
 //! launcher, which then stops them in order: the bases first (they decelerate to rest), then
@@ -99,7 +99,8 @@ pub fn free_ports(n: usize) -> Result<Vec<u16>> {
 }
 
 /// The network flags of process `k` in a full mesh on the loopback: listen on `ports[k]`,
-/// connect to every other port, under `prefix`.
+/// connect to the processes before it (each pair is joined once, by the later one), under
+/// `prefix`.
 pub fn mesh_args(prefix: &str, ports: &[u16], k: usize) -> Vec<String> {
     let endpoint = |p: u16| format!("tcp/127.0.0.1:{p}");
     let mut a = vec![
@@ -108,11 +109,9 @@ pub fn mesh_args(prefix: &str, ports: &[u16], k: usize) -> Vec<String> {
         "--listen".into(),
         endpoint(ports[k]),
     ];
-    for (j, p) in ports.iter().enumerate() {
-        if j != k {
-            a.push("--connect".into());
-            a.push(endpoint(*p));
-        }
+    for p in &ports[..k] {
+        a.push("--connect".into());
+        a.push(endpoint(*p));
     }
     a
 }
@@ -195,6 +194,10 @@ impl Fleet {
     fn spawn_niced(&mut self, name: String, mut c: Command, nice: i32) -> Result<()> {
         // Own process group: the terminal's Ctrl-C goes to the launcher only.
         c.process_group(0);
+        // Every pair has its link in the arguments (mesh_args): no gossip.
+        if std::env::var_os("CDPR_GOSSIP").is_none() {
+            c.env("CDPR_GOSSIP", "false");
+        }
         if nice != 0 {
             // SAFETY: setpriority is async-signal-safe and touches only the child.
             unsafe {

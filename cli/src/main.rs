@@ -218,6 +218,9 @@ enum Command {
         /// Seconds of real-time distributed run for the latency figures (0: skip them).
         #[arg(long, default_value_t = 20.0)]
         network_s: f64,
+        /// Only the distributed loop's figures (skips the compute benchmarks).
+        #[arg(long)]
+        network_only: bool,
     },
     /// The far side of the Zenoh ping-pong reference (used by `cdpr bench`).
     #[command(hide = true)]
@@ -232,6 +235,9 @@ enum Command {
 }
 
 fn main() -> Result<()> {
+    // Before any thread: the ping-pong reference and the launched nodes use the same Zenoh
+    // threading as the nodes themselves.
+    cdpr_net::one_zenoh_thread();
     match Cli::parse().command {
         Command::Run {
             scenario,
@@ -392,7 +398,16 @@ fn main() -> Result<()> {
         Command::Bench {
             scenario,
             network_s,
-        } => bench(&scenario, network_s),
+            network_only,
+        } => {
+            if network_only {
+                let net = network_bench(&scenario, network_s.max(1.0))?;
+                println!("{}", serde_json::to_string_pretty(&net)?);
+                Ok(())
+            } else {
+                bench(&scenario, network_s)
+            }
+        }
         Command::ZenohPong {
             prefix,
             listen,
@@ -545,14 +560,8 @@ struct Bench {
     coordinator_cycle_us: Percentiles,
     ttc_sqp_iterations_mean: f64,
     sim_control_periods_per_s: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    e2e_latency_us: Option<Percentiles>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    transport_overhead_us: Option<Percentiles>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    zenoh_pingpong_us: Option<Percentiles>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    zenoh_pingpong_bytes: Option<usize>,
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    network: Option<NetworkBench>,
     /// Which policy file the inference figures used.
     policy_model: String,
     /// One state through the policy with tract (the coordinator's path), us.
@@ -565,6 +574,61 @@ struct Bench {
     sac_update_ms: f64,
     /// Training-environment decisions per second (one environment, 5 control periods each).
     env_steps_per_s: f64,
+}
+
+/// The distributed loop's figures, with the raw Zenoh reference measured in the same run.
+#[derive(Serialize)]
+struct NetworkBench {
+    /// From the sim publishing a state to an agent applying the command computed from it.
+    e2e_latency_us: Percentiles,
+    /// The same minus the coordinator's compute time for that cycle.
+    transport_overhead_us: Percentiles,
+    /// Raw Zenoh round trip between two processes, back to back.
+    zenoh_pingpong_us: Percentiles,
+    /// The same, one round trip per control period (as the loop sends): the processes sleep
+    /// between messages, as in the loop.
+    zenoh_pingpong_paced_us: Percentiles,
+    /// Size of the ping-pong message (a base command on the wire).
+    zenoh_pingpong_bytes: usize,
+    /// Whether Zenoh's low-latency transport was on (`CDPR_LOW_LATENCY`).
+    low_latency_transport: bool,
+}
+
+/// Runs the distributed loop in real time for `network_s`, then the ping-pong references.
+fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBench> {
+    eprintln!("bench: {network_s} s of the distributed loop in real time, then a Zenoh ping-pong");
+    let lat = cdpr::netbench::distributed_latency(scenario_path, network_s)?;
+    if lat.e2e_us.is_empty() {
+        bail!("the distributed run recorded no latency sample");
+    }
+    // The size of a base command on the wire, the message of the last hop.
+    let bytes = cdpr_proto::msg::Message::to_json(&cdpr_proto::msg::BaseCommand {
+        schema: cdpr_proto::msg::SCHEMA_VERSION,
+        base_id: 1,
+        seq: 123_456,
+        stamp_s: 1_765_681_234.521_234,
+        valid_until_s: 1_765_681_234.561_234,
+        v_mps: glam::DVec2::new(0.061_234_567_8, -0.012_345_678_9),
+        state_seq: 123_456,
+        compute_us: 205.123,
+    })
+    .len();
+    let period = Scenario::from_file(scenario_path)?
+        .params
+        .sim
+        .control_period_s;
+    Ok(NetworkBench {
+        e2e_latency_us: percentiles(lat.e2e_us),
+        transport_overhead_us: percentiles(lat.transport_us),
+        zenoh_pingpong_us: percentiles(cdpr::netbench::pingpong(bytes, 2000, None)?),
+        zenoh_pingpong_paced_us: percentiles(cdpr::netbench::pingpong(
+            bytes,
+            500,
+            Some(std::time::Duration::from_secs_f64(period)),
+        )?),
+        zenoh_pingpong_bytes: bytes,
+        low_latency_transport: cdpr_net::NetConfig::default().with_env()?.low_latency,
+    })
 }
 
 /// Times the policy: `model` if it exists, else a freshly initialised network exported the
@@ -626,10 +690,7 @@ fn bench(scenario_path: &Path, network_s: f64) -> Result<()> {
         coordinator_cycle_us: percentiles(run.cycles.iter().map(|c| c.cycle_us).collect()),
         ttc_sqp_iterations_mean: iters,
         sim_control_periods_per_s: cdpr_sim::bench::run(100_000).control_periods_per_s,
-        e2e_latency_us: None,
-        transport_overhead_us: None,
-        zenoh_pingpong_us: None,
-        zenoh_pingpong_bytes: None,
+        network: None,
         policy_model: String::new(),
         policy_inference_us: percentiles(vec![0.0]),
         policy_inference_onnxruntime_us: None,
@@ -642,29 +703,7 @@ fn bench(scenario_path: &Path, network_s: f64) -> Result<()> {
     out.policy_inference_us = inference;
     out.policy_inference_onnxruntime_us = reference;
     if network_s > 0.0 {
-        eprintln!(
-            "bench: {network_s} s of the distributed loop in real time, then a Zenoh ping-pong"
-        );
-        let lat = cdpr::netbench::distributed_latency(scenario_path, network_s)?;
-        if lat.e2e_us.is_empty() {
-            bail!("the distributed run recorded no latency sample");
-        }
-        out.e2e_latency_us = Some(percentiles(lat.e2e_us));
-        out.transport_overhead_us = Some(percentiles(lat.transport_us));
-        // The size of a base command on the wire, the message of the last hop.
-        let bytes = cdpr_proto::msg::Message::to_json(&cdpr_proto::msg::BaseCommand {
-            schema: cdpr_proto::msg::SCHEMA_VERSION,
-            base_id: 1,
-            seq: 123_456,
-            stamp_s: 1_765_681_234.521_234,
-            valid_until_s: 1_765_681_234.561_234,
-            v_mps: glam::DVec2::new(0.061_234_567_8, -0.012_345_678_9),
-            state_seq: 123_456,
-            compute_us: 205.123,
-        })
-        .len();
-        out.zenoh_pingpong_us = Some(percentiles(cdpr::netbench::pingpong(bytes, 2000)?));
-        out.zenoh_pingpong_bytes = Some(bytes);
+        out.network = Some(network_bench(scenario_path, network_s)?);
     }
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())

@@ -50,8 +50,9 @@ pub fn distributed_latency(scenario: &Path, seconds: f64) -> Result<LatencySampl
 }
 
 /// Raw Zenoh round trips (us) of a `bytes`-long message between this process and a `cdpr
-/// zenoh-pong` child, with the same session settings and QoS as the control messages.
-pub fn pingpong(bytes: usize, rounds: usize) -> Result<Vec<f64>> {
+/// zenoh-pong` child, with the same session settings and QoS as the control messages: back to
+/// back, or one every `pace` (the processes then sleep between messages, as in the control loop).
+pub fn pingpong(bytes: usize, rounds: usize, pace: Option<Duration>) -> Result<Vec<f64>> {
     let ports = free_ports(2)?;
     let ep = |p: u16| format!("tcp/127.0.0.1:{p}");
     let prefix = format!("cdpr/pingpong-{}", std::process::id());
@@ -76,7 +77,7 @@ pub fn pingpong(bytes: usize, rounds: usize) -> Result<Vec<f64>> {
             prefix: prefix.clone(),
             listen: vec![ep(ports[0])],
             connect: vec![ep(ports[1])],
-            ..cdpr_net::NetConfig::default()
+            ..cdpr_net::NetConfig::default().with_env()?
         };
         let session = net.open().await?;
         let ping = cdpr_net::publisher(&session, format!("{prefix}/ping")).await?;
@@ -102,7 +103,16 @@ pub fn pingpong(bytes: usize, rounds: usize) -> Result<Vec<f64>> {
             }
         }
         let mut rtt = Vec::with_capacity(rounds);
-        for k in 0..rounds + 200 {
+        let warm_up = if pace.is_some() { 20 } else { 200 };
+        let mut ticker = pace.map(|p| {
+            let mut t = tokio::time::interval(p);
+            t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            t
+        });
+        for k in 0..rounds + warm_up {
+            if let Some(t) = &mut ticker {
+                t.tick().await;
+            }
             let t = Instant::now();
             ping.put(payload.clone())
                 .await
@@ -111,7 +121,7 @@ pub fn pingpong(bytes: usize, rounds: usize) -> Result<Vec<f64>> {
                 .await
                 .context("pong lost")?
                 .map_err(anyhow::Error::msg)?;
-            if k >= 200 {
+            if k >= warm_up {
                 rtt.push(t.elapsed().as_secs_f64() * 1e6);
             }
         }
@@ -134,14 +144,32 @@ pub fn pong(prefix: &str, listen: Vec<String>, connect: Vec<String>) -> Result<(
             prefix: prefix.to_string(),
             listen,
             connect,
-            ..cdpr_net::NetConfig::default()
+            ..cdpr_net::NetConfig::default().with_env()?
         };
         let session = net.open().await?;
+        let pong =
+            std::sync::Arc::new(cdpr_net::publisher(&session, format!("{prefix}/pong")).await?);
+        if std::env::var("CDPR_PONG_CALLBACK").is_ok() {
+            use zenoh::Wait;
+            let p2 = pong.clone();
+            let _cb = session
+                .declare_subscriber(format!("{prefix}/ping"))
+                .callback(move |s| {
+                    let _ = p2.put(s.payload().clone()).wait();
+                })
+                .await
+                .map_err(anyhow::Error::msg)?;
+            let mut sigint =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
+            sigint.recv().await;
+            drop(_cb);
+            session.close().await.map_err(anyhow::Error::msg)?;
+            return Ok(());
+        }
         let ping = session
             .declare_subscriber(format!("{prefix}/ping"))
             .await
             .map_err(anyhow::Error::msg)?;
-        let pong = cdpr_net::publisher(&session, format!("{prefix}/pong")).await?;
         let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
         loop {
             tokio::select! {

@@ -271,6 +271,7 @@ fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
     for id in 1..=4 {
         let child = Command::new(cdpr::launch::sibling("cdpr-base-agent").unwrap())
             .args(["--id", &id.to_string()])
+            .env("CDPR_GOSSIP", "false")
             .args(net(id - 1))
             .stderr(std::process::Stdio::null())
             .spawn()
@@ -281,6 +282,7 @@ fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
         });
     }
     let child = Command::new(cdpr::launch::sibling("cdpr-sim").unwrap())
+        .env("CDPR_GOSSIP", "false")
         .arg("node")
         .arg(&path)
         .arg("--events")
@@ -304,7 +306,9 @@ fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
         let net = cdpr_net::NetConfig {
             prefix: prefix.clone(),
             listen: vec![ep(ports[4])],
-            connect: ports[..4].iter().chain(&ports[5..]).map(|p| ep(*p)).collect(),
+            // Process 4 of the mesh: it connects to the four agents, the sim connects to it.
+            connect: ports[..4].iter().map(|p| ep(*p)).collect(),
+            gossip: false,
             ..cdpr_net::NetConfig::default()
         };
         let keys = net.keys().unwrap();
@@ -316,9 +320,11 @@ fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
             let now = cdpr_net::now_s();
             for id in 1..=4u8 {
                 let key = keys.command(id);
+                // Each command names a newer snapshot, as the coordinator's do: the agents see
+                // a live state, and only the refusals keep them still.
                 let good = |seq: u64, v: [f64; 2], stamp: f64| {
                     serde_json::json!({"schema": 1, "base_id": id, "seq": seq, "stamp_s": stamp,
-                        "valid_until_s": stamp + 0.04, "v_mps": v, "state_seq": 0, "compute_us": 0.0})
+                        "valid_until_s": stamp + 0.04, "v_mps": v, "state_seq": seq, "compute_us": 0.0})
                     .to_string()
                 };
                 let payloads = [

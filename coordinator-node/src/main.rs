@@ -5,7 +5,8 @@
 
 use std::collections::BTreeSet;
 use std::path::PathBuf;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
 use cdpr_coordinator::Coordinator;
@@ -46,8 +47,137 @@ struct Cli {
     validity_periods: f64,
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 1)]
-async fn main() -> Result<()> {
+/// The coordinator's state handling: states arrive in a Zenoh callback (the cycle runs and the
+/// commands go out on Zenoh's receiving thread); peers and the stale-state warning in the main
+/// loop. Both lock this.
+struct Node {
+    coord: Coordinator,
+    cmd_pubs: Vec<zenoh::pubsub::Publisher<'static>>,
+    telemetry_pub: zenoh::pubsub::Publisher<'static>,
+    alive: BTreeSet<Role>,
+    seq: u64,
+    lockstep: bool,
+    validity_s: f64,
+    last_state: Instant,
+    warned_stale: bool,
+    /// Every base's token has been seen at least once.
+    seen_every_base: bool,
+    /// Lockstep start: the first state, held until every base is known.
+    waiting: Option<StateSnapshot>,
+}
+
+impl Node {
+    /// One control period: a state in, one command per base and the telemetry out.
+    fn on_state(&mut self, bytes: &[u8]) -> Result<()> {
+        let snap = match StateSnapshot::from_json(bytes) {
+            Ok(snap) => snap,
+            Err(e) => bail!("refused state: {e}"),
+        };
+        self.last_state = Instant::now();
+        self.warned_stale = false;
+        if self.lockstep && !self.seen_every_base && !self.missing().is_empty() {
+            // Lockstep start: a base's token may still be on its way (it comes over another
+            // link than the state). Answer once it is here, as the in-process run would.
+            self.waiting = Some(snap);
+            return Ok(());
+        }
+        self.answer(snap)
+    }
+
+    /// A peer's liveliness token came or went.
+    fn on_peer(&mut self, role: Role, up: bool) -> Result<()> {
+        if up {
+            self.alive.insert(role);
+        } else {
+            self.alive.remove(&role);
+        }
+        self.seen_every_base |= self.missing().is_empty();
+        match self.waiting.take() {
+            Some(snap) if self.seen_every_base => self.answer(snap),
+            other => {
+                self.waiting = other;
+                Ok(())
+            }
+        }
+    }
+
+    /// The bases whose tokens are missing.
+    fn missing(&self) -> Vec<String> {
+        (1..=NUM_BASES as u8)
+            .map(Role::Base)
+            .filter(|r| !self.alive.contains(r))
+            .map(|r| r.name())
+            .collect()
+    }
+
+    /// Commands for one snapshot (zero while a base is missing) and the telemetry.
+    fn answer(&mut self, snap: StateSnapshot) -> Result<()> {
+        let missing = self.missing();
+        let stamp = if self.lockstep {
+            snap.t_s
+        } else {
+            cdpr_net::now_s()
+        };
+        let (commands, telemetry) = if missing.is_empty() {
+            let out = self.coord.cycle(&snap);
+            (
+                out.commands,
+                Telemetry {
+                    schema: SCHEMA_VERSION,
+                    state_seq: snap.seq,
+                    t_s: snap.t_s,
+                    target: out.target.p,
+                    alpha: out.alpha,
+                    v_ttc_mps: out.ttc.v_mps,
+                    v_oac_mps: out.v_oac,
+                    commands_mps: out.commands,
+                    ttc_status: format!("{:?}", out.ttc.status).to_lowercase(),
+                    holding: None,
+                    cycle_us: out.cycle_us,
+                },
+            )
+        } else {
+            let why = format!("holding still: {} missing", missing.join(", "));
+            (
+                [DVec2::ZERO; NUM_BASES],
+                Telemetry {
+                    schema: SCHEMA_VERSION,
+                    state_seq: snap.seq,
+                    t_s: snap.t_s,
+                    target: snap.mp,
+                    alpha: 0.0,
+                    v_ttc_mps: [DVec2::ZERO; NUM_BASES],
+                    v_oac_mps: [DVec2::ZERO; NUM_BASES],
+                    commands_mps: [DVec2::ZERO; NUM_BASES],
+                    ttc_status: "holding".into(),
+                    holding: Some(why),
+                    cycle_us: 0.0,
+                },
+            )
+        };
+        self.seq += 1;
+        for (i, p) in self.cmd_pubs.iter().enumerate() {
+            let c = BaseCommand {
+                schema: SCHEMA_VERSION,
+                base_id: i as u8 + 1,
+                seq: self.seq,
+                stamp_s: stamp,
+                valid_until_s: stamp + self.validity_s,
+                v_mps: commands[i],
+                state_seq: snap.seq,
+                compute_us: telemetry.cycle_us,
+            };
+            cdpr_net::put_now(p, &c)?;
+        }
+        cdpr_net::put_now(&self.telemetry_pub, &telemetry)
+    }
+}
+
+fn main() -> Result<()> {
+    cdpr_net::block_on(run())?
+}
+
+async fn run() -> Result<()> {
     cdpr_net::init_log();
     let cli = Cli::parse();
     let lockstep = cdpr_net::parse_lockstep(&cli.clock)?;
@@ -67,95 +197,57 @@ async fn main() -> Result<()> {
     let net = cli.net.apply(NetConfig::default())?;
     let keys = net.keys()?;
     let session = net.open().await?;
-    let _token = cdpr_net::announce(&session, &keys, Role::Coordinator).await?;
-    let state_sub = cdpr_net::subscribe(&session, keys.state()).await?;
     let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
     let mut cmd_pubs = Vec::new();
     for id in 1..=NUM_BASES as u8 {
         cmd_pubs.push(cdpr_net::publisher(&session, keys.command(id)).await?);
     }
-    let telemetry_pub = cdpr_net::publisher(&session, keys.telemetry()).await?;
-    let mut coord = Coordinator::for_scenario_with(&scenario, avoidance);
-    let period = scenario.params.sim.control_period_s;
-    let mut alive: BTreeSet<Role> = BTreeSet::new();
-    let mut seq = 0u64;
+    let node = Arc::new(Mutex::new(Node {
+        coord: Coordinator::for_scenario_with(&scenario, avoidance),
+        cmd_pubs,
+        telemetry_pub: cdpr_net::publisher(&session, keys.telemetry()).await?,
+        alive: BTreeSet::new(),
+        seq: 0,
+        lockstep,
+        validity_s: cli.validity_periods * scenario.params.sim.control_period_s,
+        last_state: Instant::now(),
+        warned_stale: false,
+        seen_every_base: false,
+        waiting: None,
+    }));
+    let _state_sub = {
+        let node = node.clone();
+        cdpr_net::subscribe_with(&session, keys.state(), move |s| {
+            let mut n = node.lock().unwrap_or_else(|p| p.into_inner());
+            if let Err(e) = n.on_state(&s.payload().to_bytes()) {
+                eprintln!("warning: {e:#}");
+            }
+        })
+        .await?
+    };
+    // The token says "ready": declared after the state subscription, so that the sim does not
+    // start the run before this node hears the state (declarations reach a peer in order).
+    let _token = cdpr_net::announce(&session, &keys, Role::Coordinator).await?;
     let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-    let mut last_state = tokio::time::Instant::now();
-    let mut warned_stale = false;
+    let mut stale_check = tokio::time::interval(Duration::from_millis(100));
     loop {
         tokio::select! {
             s = alive_sub.recv_async() => {
                 let Ok(s) = s else { break };
                 if let Some((role, up)) = cdpr_net::peer_event(&keys, &s) {
-                    if up { alive.insert(role); } else { alive.remove(&role); }
+                    let mut n = node.lock().unwrap_or_else(|p| p.into_inner());
+                    if let Err(e) = n.on_peer(role, up) {
+                        eprintln!("warning: {e:#}");
+                    }
                 }
             }
-            s = state_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                let snap = match StateSnapshot::from_json(&s.payload().to_bytes()) {
-                    Ok(snap) => snap,
-                    Err(e) => { eprintln!("warning: refused state: {e}"); continue; }
-                };
-                last_state = tokio::time::Instant::now();
-                warned_stale = false;
-                let missing: Vec<String> = (1..=NUM_BASES as u8)
-                    .map(Role::Base)
-                    .filter(|r| !alive.contains(r))
-                    .map(|r| r.name())
-                    .collect();
-                let stamp = if lockstep { snap.t_s } else { cdpr_net::now_s() };
-                let (commands, telemetry) = if missing.is_empty() {
-                    let out = coord.cycle(&snap);
-                    (out.commands, Telemetry {
-                        schema: SCHEMA_VERSION,
-                        state_seq: snap.seq,
-                        t_s: snap.t_s,
-                        target: out.target.p,
-                        alpha: out.alpha,
-                        v_ttc_mps: out.ttc.v_mps,
-                        v_oac_mps: out.v_oac,
-                        commands_mps: out.commands,
-                        ttc_status: format!("{:?}", out.ttc.status).to_lowercase(),
-                        holding: None,
-                        cycle_us: out.cycle_us,
-                    })
-                } else {
-                    let why = format!("holding still: {} missing", missing.join(", "));
-                    ([DVec2::ZERO; NUM_BASES], Telemetry {
-                        schema: SCHEMA_VERSION,
-                        state_seq: snap.seq,
-                        t_s: snap.t_s,
-                        target: snap.mp,
-                        alpha: 0.0,
-                        v_ttc_mps: [DVec2::ZERO; NUM_BASES],
-                        v_oac_mps: [DVec2::ZERO; NUM_BASES],
-                        commands_mps: [DVec2::ZERO; NUM_BASES],
-                        ttc_status: "holding".into(),
-                        holding: Some(why),
-                        cycle_us: 0.0,
-                    })
-                };
-                seq += 1;
-                for (i, p) in cmd_pubs.iter().enumerate() {
-                    let c = BaseCommand {
-                        schema: SCHEMA_VERSION,
-                        base_id: i as u8 + 1,
-                        seq,
-                        stamp_s: stamp,
-                        valid_until_s: stamp + cli.validity_periods * period,
-                        v_mps: commands[i],
-                        state_seq: snap.seq,
-                        compute_us: telemetry.cycle_us,
-                    };
-                    cdpr_net::put(p, &c).await?;
-                }
-                cdpr_net::put(&telemetry_pub, &telemetry).await?;
-            }
-            _ = tokio::time::sleep(Duration::from_millis(100)) => {
-                if !lockstep && !warned_stale && last_state.elapsed() > Duration::from_millis(100) && seq > 0 {
+            _ = stale_check.tick() => {
+                let mut n = node.lock().unwrap_or_else(|p| p.into_inner());
+                if !lockstep && !n.warned_stale && n.seq > 0
+                    && n.last_state.elapsed() > Duration::from_millis(100) {
                     eprintln!("warning: state stale for 100 ms: no commands (the agents stop on their own)");
-                    warned_stale = true;
+                    n.warned_stale = true;
                 }
             }
             _ = sigint.recv() => break,

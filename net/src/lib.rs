@@ -33,7 +33,7 @@ pub enum Mode {
 
 /// Network settings of one process. Environment variables override them in Zenoh's style:
 /// `CDPR_MODE`, `CDPR_LISTEN` and `CDPR_CONNECT` (comma-separated endpoints), `CDPR_PREFIX`,
-/// `CDPR_LEASE_MS`.
+/// `CDPR_LEASE_MS`, `CDPR_LOW_LATENCY`, `CDPR_GOSSIP`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NetConfig {
@@ -50,6 +50,15 @@ pub struct NetConfig {
     pub lease_ms: u64,
     /// Keep-alive messages per lease.
     pub keep_alive: u32,
+    /// Zenoh's low-latency unicast transport: a put is written to the socket from the caller's
+    /// thread instead of being queued for a transmit task (one thread wake-up less per hop), at
+    /// the price of Zenoh's QoS (priorities are not used; both sides must enable it, or the link
+    /// falls back to the default transport).
+    pub low_latency: bool,
+    /// Gossip scouting: peers tell each other the endpoints they know, so that partial
+    /// `connect` lists still make a full mesh. A launcher that gives every pair its link turns it
+    /// off (two peers racing to open the same link log errors at start).
+    pub gossip: bool,
     /// TLS certificate files, reserved for the security work (not used yet).
     pub tls: Option<TlsFiles>,
 }
@@ -75,6 +84,8 @@ impl Default for NetConfig {
             prefix: cdpr_proto::keys::DEFAULT_PREFIX.to_string(),
             lease_ms: 1000,
             keep_alive: 4,
+            low_latency: true,
+            gossip: true,
             tls: None,
         }
     }
@@ -112,6 +123,19 @@ impl NetConfig {
                 .parse()
                 .with_context(|| format!("CDPR_LEASE_MS = {v:?}"))?;
         }
+        let flag = |name: &str, v: String| match v.as_str() {
+            "1" | "true" => Ok(true),
+            "0" | "false" => Ok(false),
+            other => Err(anyhow::anyhow!(
+                "{name} = {other:?}: expected true or false"
+            )),
+        };
+        if let Ok(v) = std::env::var("CDPR_LOW_LATENCY") {
+            self.low_latency = flag("CDPR_LOW_LATENCY", v)?;
+        }
+        if let Ok(v) = std::env::var("CDPR_GOSSIP") {
+            self.gossip = flag("CDPR_GOSSIP", v)?;
+        }
         Ok(self)
     }
 
@@ -147,12 +171,24 @@ impl NetConfig {
             serde_json::to_string(&self.connect)?,
         )?;
         set(&mut c, "scouting/multicast/enabled", "false".into())?;
+        set(&mut c, "scouting/gossip/enabled", self.gossip.to_string())?;
+        // Of two peers that learn of each other by gossip, only one opens the link (a redundant
+        // second link would be opened and closed again).
+        set(
+            &mut c,
+            "scouting/gossip/autoconnect_strategy",
+            "\"greater-zid\"".into(),
+        )?;
         set(&mut c, "transport/link/tx/lease", self.lease_ms.to_string())?;
         set(
             &mut c,
             "transport/link/tx/keep_alive",
             self.keep_alive.to_string(),
         )?;
+        if self.low_latency {
+            set(&mut c, "transport/unicast/lowlatency", "true".into())?;
+            set(&mut c, "transport/unicast/qos/enabled", "false".into())?;
+        }
         Ok(c)
     }
 
@@ -191,6 +227,45 @@ pub async fn put<M: Message>(p: &Publisher<'_>, msg: &M) -> Result<()> {
     p.put(msg.to_json())
         .await
         .map_err(|e| anyhow::anyhow!("put on {}: {e}", p.key_expr()))
+}
+
+/// Publishes one message from synchronous code (a subscriber's callback). A put never blocks
+/// here: the publishers drop rather than wait under congestion.
+pub fn put_now<M: Message>(p: &Publisher<'_>, msg: &M) -> Result<()> {
+    use zenoh::Wait;
+    p.put(msg.to_json())
+        .wait()
+        .map_err(|e| anyhow::anyhow!("put on {}: {e}", p.key_expr()))
+}
+
+/// Zenoh's runtimes (receive, transmit, accept, network tasks) handed over to its application
+/// runtime of one worker: a message is received, handled by a callback subscriber and answered
+/// on one thread, instead of waking a receive thread, a channel's reader and a transmit thread in
+/// turn. On two cores shared by six processes every avoided wake-up is latency (`cdpr bench`).
+pub const ZENOH_RUNTIME_ONE_THREAD: &str =
+    "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))";
+
+/// Sets `ZENOH_RUNTIME` to [`ZENOH_RUNTIME_ONE_THREAD`] unless it is set. Call it first thing in
+/// `main`, before any thread exists (Zenoh reads it when it first starts).
+pub fn one_zenoh_thread() {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        // SAFETY: called at the start of `main`, before this process starts any thread, so
+        // nothing reads the environment concurrently.
+        unsafe { std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_ONE_THREAD) };
+    }
+}
+
+/// Runs a process's async main on a tokio runtime of one worker, with Zenoh's runtimes on one
+/// thread of their own ([`ZENOH_RUNTIME_ONE_THREAD`]) unless `ZENOH_RUNTIME` says otherwise.
+/// Call it first thing in `main`, before any thread exists.
+pub fn block_on<F: std::future::Future>(main: F) -> Result<F::Output> {
+    one_zenoh_thread();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .context("cannot start the tokio runtime")?;
+    Ok(rt.block_on(main))
 }
 
 /// Decodes a sample's payload as message `M` (JSON, schema, values checked).
@@ -254,11 +329,28 @@ impl NetArgs {
     }
 }
 
-/// A subscriber with the default (FIFO) handler.
-pub async fn subscribe(
+/// A subscriber that runs `callback` on Zenoh's receiving thread for each sample: the fast path
+/// of the control messages (no channel, no second thread). The callback must not block.
+pub async fn subscribe_with<F>(
     session: &Session,
     key: String,
-) -> Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>> {
+    callback: F,
+) -> Result<zenoh::pubsub::Subscriber<()>>
+where
+    F: Fn(Sample) + Send + Sync + 'static,
+{
+    session
+        .declare_subscriber(key.clone())
+        .callback(callback)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))
+}
+
+/// A subscriber with the default (FIFO) handler.
+pub type Subscriber = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>;
+
+/// A subscriber with the default (FIFO) handler.
+pub async fn subscribe(session: &Session, key: String) -> Result<Subscriber> {
     session
         .declare_subscriber(key.clone())
         .await
@@ -266,10 +358,7 @@ pub async fn subscribe(
 }
 
 /// A subscriber to every liveliness token of this CDPR, including those already declared.
-pub async fn watch_peers(
-    session: &Session,
-    keys: &Keys,
-) -> Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>> {
+pub async fn watch_peers(session: &Session, keys: &Keys) -> Result<Subscriber> {
     session
         .liveliness()
         .declare_subscriber(keys.alive_all())

@@ -87,6 +87,7 @@ enum Command {
 }
 
 fn main() -> Result<()> {
+    cdpr_net::one_zenoh_thread();
     match Cli::parse().command {
         Command::Run {
             scenario,

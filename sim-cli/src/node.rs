@@ -70,7 +70,6 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     let scenario = Scenario::from_file(&opts.scenario)?;
     let keys = opts.net.keys()?;
     let session = opts.net.open().await?;
-    let _token = cdpr_net::announce(&session, &keys, Role::Sim).await?;
     let state_pub = cdpr_net::publisher(&session, keys.state()).await?;
     let applied_sub =
         cdpr_net::subscribe(&session, format!("{}/base/*/applied", keys.prefix())).await?;
@@ -80,6 +79,8 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     // The target the coordinator tracks (from its telemetry), for the trace.
     let mut target = scenario.path().point_at(0.0);
     let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
+    // Ready: every subscription is declared.
+    let _token = cdpr_net::announce(&session, &keys, Role::Sim).await?;
 
     let period = scenario.params.sim.control_period_s;
     let mut world = World::from_scenario(&scenario)?;

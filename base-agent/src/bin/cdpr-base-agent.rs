@@ -3,7 +3,8 @@
 //! dry run), publishes its status, and stops safely on its own.
 
 use std::path::PathBuf;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use cdpr_base_agent::hardware::{DryRun, Motors};
@@ -72,7 +73,7 @@ struct SimMotors {
 }
 
 impl SimMotors {
-    async fn send(&self, v: DVec2, state_seq: u64, cmd: (u64, u64), compute_us: f64) -> Result<()> {
+    fn send(&self, v: DVec2, state_seq: u64, cmd: (u64, u64), compute_us: f64) -> Result<()> {
         let msg = AppliedVelocity {
             schema: SCHEMA_VERSION,
             base_id: self.base_id,
@@ -83,12 +84,163 @@ impl SimMotors {
             compute_us,
             t_apply_s: cdpr_net::now_s(),
         };
-        cdpr_net::put(&self.publisher, &msg).await
+        cdpr_net::put_now(&self.publisher, &msg)
     }
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 1)]
-async fn main() -> Result<()> {
+/// Lockstep: how long an agent waits for the command answering a state while every peer is
+/// alive (a coordinator that is alive but answers nothing for this long counts as hung).
+const LOCKSTEP_HUNG: Duration = Duration::from_secs(3);
+
+/// The agent's event handling around [`AgentCore`]: commands (and in lockstep, states) arrive in
+/// Zenoh callbacks, the watchdog, peers and signals in the main loop; both lock this.
+struct Agent {
+    id: u8,
+    core: AgentCore,
+    sim_motors: Option<SimMotors>,
+    dry: DryRun,
+    status_pub: zenoh::pubsub::Publisher<'static>,
+    lockstep: bool,
+    period_s: f64,
+    /// Lockstep: the state this agent still has to answer, and when it arrived.
+    pending: Option<(u64, f64, Instant)>,
+    last_state: (u64, f64),
+    ticks: u64,
+    last_tick: Instant,
+    /// Every peer's token has been seen at least once.
+    seen_every_peer: bool,
+    /// Shut down and at rest: the process may end.
+    done: bool,
+}
+
+impl Agent {
+    /// Agent time: the wall clock in real time, the simulator's in lockstep.
+    fn now(&self) -> f64 {
+        if self.lockstep {
+            self.last_state.1
+        } else {
+            cdpr_net::now_s()
+        }
+    }
+
+    fn on_command(&mut self, bytes: &[u8]) -> Result<()> {
+        match self.core.on_command_bytes(bytes, self.now()) {
+            Err(e) => {
+                warn(&format!("base {}: {e}", self.id));
+                Ok(())
+            }
+            // In real time a valid command is applied at once (the timer is only the
+            // watchdog); in lockstep when it answers the pending state.
+            Ok(()) if !self.lockstep => self.tick(),
+            Ok(()) => self.answer_pending(),
+        }
+    }
+
+    /// Lockstep only: a state snapshot (its header) arrived.
+    fn on_state(&mut self, bytes: &[u8]) -> Result<()> {
+        let Ok(st) = StateStamp::from_json(bytes) else {
+            return Ok(());
+        };
+        self.last_state = (st.seq, st.t_s);
+        self.core.on_state(self.now());
+        self.pending = Some((st.seq, st.t_s, Instant::now()));
+        // The command for this state may have overtaken it (it comes from another process).
+        self.answer_pending()
+    }
+
+    /// A peer's liveliness token came or went.
+    fn on_peer(&mut self, role: Role, alive: bool) -> Result<()> {
+        self.core.on_peer(role, alive);
+        self.seen_every_peer |= !self.core.peer_missing();
+        if self.lockstep {
+            self.answer_pending()
+        } else {
+            Ok(())
+        }
+    }
+
+    /// Lockstep: ticks once the command for the pending state is here and every peer is known.
+    /// At the start a peer's token may still be on its way when the first state and command
+    /// arrive (they come over other links): waiting for it keeps lockstep deterministic, where
+    /// ticking at once would hold this base still for a period that the in-process run moves.
+    fn answer_pending(&mut self) -> Result<()> {
+        let answered = match (self.pending, self.core.command()) {
+            (Some((seq, _, _)), Some(c)) => c.state_seq >= seq,
+            _ => false,
+        };
+        if answered && !self.core.peer_missing() {
+            self.tick()
+        } else {
+            Ok(())
+        }
+    }
+
+    fn on_watchdog(&mut self) -> Result<()> {
+        let tick_now = if self.lockstep {
+            // No answer to the pending state: tick anyway once a peer that was there is gone
+            // (or after LOCKSTEP_HUNG), so that a lost coordinator still leads to a stop on the
+            // simulator's time. A slow coordinator is waited for: lockstep stays deterministic
+            // on a loaded machine.
+            self.pending.is_some_and(|(_, _, at)| {
+                let waited = at.elapsed();
+                let lost = self.seen_every_peer && self.core.peer_missing();
+                (lost && waited > Duration::from_millis(50)) || waited > LOCKSTEP_HUNG
+            })
+        } else {
+            // Only if no command made the agent tick for a period.
+            self.last_tick.elapsed().as_secs_f64() >= 0.9 * self.period_s
+        };
+        if tick_now { self.tick() } else { Ok(()) }
+    }
+
+    /// One step of the state machine, and the velocity it gives to the motors.
+    fn tick(&mut self) -> Result<()> {
+        let state_seq = self.pending.take().map_or(self.last_state.0, |p| p.0);
+        let t = self.now();
+        let dt = if self.lockstep {
+            self.period_s
+        } else {
+            self.last_tick
+                .elapsed()
+                .as_secs_f64()
+                .min(2.0 * self.period_s)
+        };
+        self.last_tick = Instant::now();
+        let v = self.core.tick(t, dt);
+        let (cmd_seq, cmd_state_seq, compute_us) = self
+            .core
+            .command()
+            .map_or((0, 0, 0.0), |c| (c.seq, c.state_seq, c.compute_us));
+        match &self.sim_motors {
+            Some(m) => m.send(v, state_seq, (cmd_seq, cmd_state_seq), compute_us)?,
+            None => self.dry.apply(v, state_seq, cmd_seq, compute_us)?,
+        }
+        self.ticks += 1;
+        if self.ticks % 5 == 0 || self.core.mode() != AgentMode::Running {
+            cdpr_net::put_now(&self.status_pub, &self.core.status(t))?;
+        }
+        let shut_down = self.core.stop_reason() == Some(&cdpr_base_agent::StopReason::Shutdown);
+        if shut_down && self.core.mode() == AgentMode::Stopped {
+            self.done = true;
+        } else if shut_down && self.lockstep {
+            // Nobody ticks a lockstep agent after shutdown: brake on the wall clock.
+            while self.core.mode() != AgentMode::Stopped {
+                let v = self.core.tick(t, self.period_s);
+                if let Some(m) = &self.sim_motors {
+                    m.send(v, state_seq, (0, 0), 0.0)?;
+                }
+            }
+            self.done = true;
+        }
+        Ok(())
+    }
+}
+
+fn main() -> Result<()> {
+    cdpr_net::block_on(run())?
+}
+
+async fn run() -> Result<()> {
     cdpr_net::init_log();
     let cli = Cli::parse();
     let file: RobotFile = match &cli.config {
@@ -105,132 +257,102 @@ async fn main() -> Result<()> {
     if !(1..=4).contains(&id) {
         bail!("base id must be 1..=4, got {id}");
     }
-    let cli_id = id;
     let net = cli.net.apply(file.net)?;
     let keys = net.keys()?;
     let session = net.open().await?;
-    let _token = cdpr_net::announce(&session, &keys, Role::Base(cli_id)).await?;
-    let cmd_sub = cdpr_net::subscribe(&session, keys.command(cli_id)).await?;
-    let state_sub = cdpr_net::subscribe(&session, keys.state()).await?;
-    let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
-    let status_pub = cdpr_net::publisher(&session, keys.status(cli_id)).await?;
+    let lockstep = cli.clock == Clock::Lockstep;
     let sim_motors = match cli.motors {
         MotorsKind::Sim => Some(SimMotors {
-            publisher: cdpr_net::publisher(&session, keys.applied(cli_id)).await?,
-            base_id: cli_id,
+            publisher: cdpr_net::publisher(&session, keys.applied(id)).await?,
+            base_id: id,
         }),
         MotorsKind::DryRun => None,
     };
-    let mut dry = DryRun::default();
-    let mut core = AgentCore::new(cli_id, file.agent.clone(), Role::all());
+    let agent = Arc::new(Mutex::new(Agent {
+        id,
+        core: AgentCore::new(id, file.agent.clone(), Role::all()),
+        sim_motors,
+        dry: DryRun::default(),
+        status_pub: cdpr_net::publisher(&session, keys.status(id)).await?,
+        lockstep,
+        period_s: cli.period_s,
+        pending: None,
+        last_state: (0, 0.0),
+        ticks: 0,
+        last_tick: Instant::now(),
+        seen_every_peer: false,
+        done: false,
+    }));
+    // Wakes the main loop once the agent has shut down from a callback's tick.
+    let finished = Arc::new(tokio::sync::Notify::new());
+    // What every handler does after an event: report an error, wake the main loop when done.
+    let handle = {
+        let finished = finished.clone();
+        Arc::new(move |what: &str, r: Result<()>, a: &Agent| {
+            if let Err(e) = r {
+                warn(&format!("base {}: {what}: {e:#}", a.id));
+            }
+            if a.done {
+                finished.notify_one();
+            }
+        })
+    };
+    // Commands are handled on Zenoh's receiving thread: decoded, checked, applied and answered
+    // without a hand-over to another thread.
+    let _cmd_sub = {
+        let (agent, handle) = (agent.clone(), handle.clone());
+        cdpr_net::subscribe_with(&session, keys.command(id), move |s| {
+            let mut a = agent.lock().unwrap_or_else(|p| p.into_inner());
+            let r = a.on_command(&s.payload().to_bytes());
+            handle("command", r, &a);
+        })
+        .await?
+    };
+    // In real time the agent does not subscribe to the state: every command names the snapshot
+    // it was computed from, which tells the state's freshness (AgentCore::on_command), and a
+    // state then wakes one process (the coordinator) instead of five. In lockstep the agent
+    // runs on the simulator's clock, which it reads from the state.
+    let _state_sub = if lockstep {
+        let (agent, handle) = (agent.clone(), handle.clone());
+        Some(
+            cdpr_net::subscribe_with(&session, keys.state(), move |s| {
+                let mut a = agent.lock().unwrap_or_else(|p| p.into_inner());
+                let r = a.on_state(&s.payload().to_bytes());
+                handle("state", r, &a);
+            })
+            .await?,
+        )
+    } else {
+        None
+    };
+    let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
+    // The token says "ready": declared after every subscription, so that nobody acts on this
+    // agent's presence before it hears its commands (declarations reach a peer in order).
+    let _token = cdpr_net::announce(&session, &keys, Role::Base(id)).await?;
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(cli.period_s));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-    // Lockstep: the state this agent still has to answer, and when it arrived.
-    let mut pending: Option<(u64, f64, tokio::time::Instant)> = None;
-    let mut last_state: (u64, f64) = (0, 0.0);
-    let mut ticks: u64 = 0;
-    let mut last_tick = tokio::time::Instant::now();
-    let lockstep = cli.clock == Clock::Lockstep;
-    let now = |last_state: (u64, f64)| {
-        if lockstep {
-            last_state.1
-        } else {
-            cdpr_net::now_s()
-        }
-    };
     loop {
-        let mut tick_now = false;
         tokio::select! {
-            s = cmd_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                let t = now(last_state);
-                match core.on_command_bytes(&s.payload().to_bytes(), t) {
-                    Err(e) => tracing_warn(&format!("base {}: {e}", cli_id)),
-                    // In real time a valid command is applied at once (the timer below is only
-                    // the watchdog); in lockstep when it answers the pending state.
-                    Ok(()) if !lockstep => tick_now = true,
-                    Ok(()) => {}
-                }
-                if let (Some((seq, _, _)), Some(c)) = (pending, core.command())
-                    && c.state_seq >= seq {
-                        tick_now = true;
-                    }
-            }
-            s = state_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                if let Ok(st) = StateStamp::from_json(&s.payload().to_bytes()) {
-                    last_state = (st.seq, st.t_s);
-                    core.on_state(now(last_state));
-                    if lockstep {
-                        pending = Some((st.seq, st.t_s, tokio::time::Instant::now()));
-                        // The command for this state may have overtaken it (it comes from
-                        // another process).
-                        tick_now = core.command().is_some_and(|c| c.state_seq >= st.seq);
-                    }
-                }
-            }
             s = alive_sub.recv_async() => {
                 let Ok(s) = s else { break };
                 if let Some((role, alive)) = cdpr_net::peer_event(&keys, &s) {
-                    core.on_peer(role, alive);
+                    let mut a = agent.lock().unwrap_or_else(|p| p.into_inner());
+                    let r = a.on_peer(role, alive);
+                    handle("peer", r, &a);
                 }
             }
             _ = ticker.tick() => {
-                if lockstep {
-                    // No command for the pending state within 300 ms: tick anyway, so that a lost
-                    // coordinator still leads to a stop on the simulator's time.
-                    if let Some((_, _, at)) = pending && at.elapsed() > Duration::from_millis(300) {
-                        tick_now = true;
-                    }
-                } else {
-                    // Watchdog tick: only if no command made the agent tick for a period.
-                    tick_now = last_tick.elapsed().as_secs_f64() >= 0.9 * cli.period_s;
-                }
+                let mut a = agent.lock().unwrap_or_else(|p| p.into_inner());
+                let r = a.on_watchdog();
+                handle("watchdog", r, &a);
             }
-            _ = sigint.recv() => { core.shutdown(); }
-            _ = sigterm.recv() => { core.shutdown(); }
+            _ = sigint.recv() => { agent.lock().unwrap_or_else(|p| p.into_inner()).core.shutdown(); }
+            _ = sigterm.recv() => { agent.lock().unwrap_or_else(|p| p.into_inner()).core.shutdown(); }
+            _ = finished.notified() => {}
         }
-        if !tick_now {
-            continue;
-        }
-        let state_seq = pending.take().map_or(last_state.0, |p| p.0);
-        let t = now(last_state);
-        let dt = if lockstep {
-            cli.period_s
-        } else {
-            last_tick.elapsed().as_secs_f64().min(2.0 * cli.period_s)
-        };
-        last_tick = tokio::time::Instant::now();
-        let v = core.tick(t, dt);
-        let (cmd_seq, cmd_state_seq, compute_us) = core
-            .command()
-            .map_or((0, 0, 0.0), |c| (c.seq, c.state_seq, c.compute_us));
-        match &sim_motors {
-            Some(m) => {
-                m.send(v, state_seq, (cmd_seq, cmd_state_seq), compute_us)
-                    .await?
-            }
-            None => dry.apply(v, state_seq, cmd_seq, compute_us)?,
-        }
-        ticks += 1;
-        if ticks % 5 == 0 || core.mode() != AgentMode::Running {
-            cdpr_net::put(&status_pub, &core.status(t)).await?;
-        }
-        if core.stop_reason() == Some(&cdpr_base_agent::StopReason::Shutdown)
-            && core.mode() == AgentMode::Stopped
-        {
-            break;
-        }
-        if core.stop_reason() == Some(&cdpr_base_agent::StopReason::Shutdown) && lockstep {
-            // Nobody ticks a lockstep agent after shutdown: brake on the wall clock.
-            while core.mode() != AgentMode::Stopped {
-                let v = core.tick(t, cli.period_s);
-                if let Some(m) = &sim_motors {
-                    m.send(v, state_seq, (0, 0), 0.0).await?;
-                }
-            }
+        if agent.lock().unwrap_or_else(|p| p.into_inner()).done {
             break;
         }
     }
@@ -239,7 +361,7 @@ async fn main() -> Result<()> {
     Ok(())
 }
 
-fn tracing_warn(msg: &str) {
+fn warn(msg: &str) {
     eprintln!("warning: {msg}");
 }
 
