@@ -147,29 +147,11 @@ pub fn pong(prefix: &str, listen: Vec<String>, connect: Vec<String>) -> Result<(
             ..cdpr_net::NetConfig::default().with_env()?
         };
         let session = net.open().await?;
-        let pong =
-            std::sync::Arc::new(cdpr_net::publisher(&session, format!("{prefix}/pong")).await?);
-        if std::env::var("CDPR_PONG_CALLBACK").is_ok() {
-            use zenoh::Wait;
-            let p2 = pong.clone();
-            let _cb = session
-                .declare_subscriber(format!("{prefix}/ping"))
-                .callback(move |s| {
-                    let _ = p2.put(s.payload().clone()).wait();
-                })
-                .await
-                .map_err(anyhow::Error::msg)?;
-            let mut sigint =
-                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
-            sigint.recv().await;
-            drop(_cb);
-            session.close().await.map_err(anyhow::Error::msg)?;
-            return Ok(());
-        }
         let ping = session
             .declare_subscriber(format!("{prefix}/ping"))
             .await
             .map_err(anyhow::Error::msg)?;
+        let pong = cdpr_net::publisher(&session, format!("{prefix}/pong")).await?;
         let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
         loop {
             tokio::select! {
