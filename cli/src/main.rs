@@ -88,11 +88,19 @@ enum EvalControllerArg {
     Detour,
 }
 
-/// The default controller: the APF. The committed policy (`models/oac.onnx`) solves its own
-/// episodes (`cdpr eval`) but still touches the obstacles of the paper's two scenarios inside
-/// the fused coordinator (docs/LEARNING.md), so it is not yet what `cdpr demo` shows by default.
+/// The default controller: the learned policy when its file is there (`models/oac.onnx`, from a
+/// run at the repository's root), else the APF, with a note. The policy avoids the paper's two
+/// obstacles inside the fused coordinator without contact (tests/tests/learned.rs); it goes
+/// round the low one where the paper's passes over it (docs/LEARNING.md).
 fn default_controller() -> ControllerArg {
-    ControllerArg::Apf
+    if Path::new(DEFAULT_MODEL).exists() {
+        ControllerArg::Sac
+    } else {
+        eprintln!(
+            "note: no {DEFAULT_MODEL} here (run from the repository's root): the APF controls"
+        );
+        ControllerArg::Apf
+    }
 }
 
 #[derive(Subcommand)]
@@ -664,6 +672,10 @@ fn policy_bench(model: &Path) -> Result<(String, Percentiles, Option<serde_json:
         .ok()
         .filter(|o| o.status.success())
         .and_then(|o| serde_json::from_slice(&o.stdout).ok());
+    if path != model {
+        // The stand-in network's file served its purpose.
+        let _ = std::fs::remove_file(&path);
+    }
     Ok((path.display().to_string(), percentiles(us), reference))
 }
 

@@ -28,6 +28,11 @@ pub struct TargetConfig {
     /// ... and is put this far beyond the obstacle's far side, m: where the policy's training
     /// episodes put their targets (0.25-0.50 m beyond, `cdpr_train::env`).
     pub avoidance_beyond_m: f64,
+    /// ... and keeps looking this far behind the MP, m: once the MP has passed an obstacle its
+    /// trailing bases have not (the formation reaches about 0.45 m behind the MP), and the target
+    /// stays beyond the obstacle until the MP is there, so that the formation moves on clear of
+    /// it (the policy never saw a target right at an obstacle behind it).
+    pub avoidance_lookbehind_m: f64,
 }
 
 impl Default for TargetConfig {
@@ -39,6 +44,7 @@ impl Default for TargetConfig {
             reset_margin_m: 0.05,
             avoidance_lookahead_m: 1.2,
             avoidance_beyond_m: 0.35,
+            avoidance_lookbehind_m: 0.6,
         }
     }
 }
@@ -121,8 +127,8 @@ impl TargetTracker {
                 .any(|o| (p.truncate() - o.p.truncate()).length() < o.radius_m() + m)
         };
         let step = self.config.reset_step_m.max(1e-3);
-        let from = self.s_mp_m.max(0.0);
-        let until = (from + self.config.avoidance_lookahead_m).min(end);
+        let from = (self.s_mp_m - self.config.avoidance_lookbehind_m).max(0.0);
+        let until = (self.s_mp_m + self.config.avoidance_lookahead_m).min(end);
         let mut s = from;
         while s < until && !across(self.path.point_at(s)) {
             s += step;
@@ -134,7 +140,7 @@ impl TargetTracker {
             s += step;
         }
         let s = (s + self.config.avoidance_beyond_m).min(end);
-        if s <= target.s_m {
+        if s <= target.s_m || s <= self.s_mp_m {
             target.p
         } else {
             self.path.point_at(s)
@@ -224,5 +230,27 @@ mod tests {
         let far = obstacle(2.8, 0.9);
         assert_eq!(t.avoidance_target(&target, &[far]), target.p);
         assert_eq!(t.avoidance_target(&target, &[]), target.p);
+    }
+
+    #[test]
+    fn the_avoidance_target_stays_beyond_an_obstacle_the_mp_has_just_passed() {
+        let o = obstacle(1.0, 0.9);
+        let mut t = TargetTracker::new(line(), 0.05, TargetConfig::default());
+        // Walk the MP's projection along to x = 1.3: past the obstacle's far side (1.21), with
+        // its trailing bases still beside it. The target stays 0.35 m past the far side.
+        let mut target = t.advance(0.02, DVec3::new(0.3, 0.0, 0.26), &[o]);
+        for k in 1..=10 {
+            target = t.advance(0.02, DVec3::new(0.3 + 0.1 * k as f64, 0.0, 0.26), &[o]);
+        }
+        let p = t.avoidance_target(&target, &[o]);
+        assert!((p.x - 1.56).abs() < 0.011, "{p}");
+        // Once the MP is beyond that point too, the tracked target again.
+        for k in 1..=4 {
+            target = t.advance(0.02, DVec3::new(1.3 + 0.1 * k as f64, 0.0, 0.26), &[o]);
+        }
+        assert_eq!(t.avoidance_target(&target, &[o]), target.p);
+        // An obstacle more than the look-behind (0.6 m) behind the MP is forgotten.
+        let behind = obstacle(0.7, 0.9);
+        assert_eq!(t.avoidance_target(&target, &[behind]), target.p);
     }
 }

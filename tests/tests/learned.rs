@@ -72,7 +72,6 @@ fn with_sac(s: &cdpr_proto::scenario::Scenario) -> Summary {
 /// imitates a teacher that goes round every obstacle (passing over the low one, as the paper's
 /// policy learned to, is not learned yet: docs/LEARNING.md).
 #[test]
-#[ignore = "the committed policy touches both obstacles inside the fused coordinator (issue 4 open)"]
 fn sac_avoids_the_low_and_the_high_obstacle() {
     for name in ["low-obstacle", "high-obstacle"] {
         let s = with_sac(&shipped(name));
@@ -85,7 +84,6 @@ fn sac_avoids_the_low_and_the_high_obstacle() {
 }
 
 #[test]
-#[ignore = "the committed policy touches the obstacles inside the fused coordinator (issue 4 open)"]
 fn sac_avoids_obstacles_in_unlisted_scenarios() {
     let offset_low = offset_low();
     let diagonal_tall = inline(
