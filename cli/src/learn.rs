@@ -56,6 +56,19 @@ pub fn export_model(
     write_atomic(out, &bytes)
 }
 
+/// `cdpr export`: the policy a checkpoint holds now (a run's last weights, where the exported
+/// file is its best evaluation's), as an ONNX file with the run's configuration.
+pub fn export_checkpoint(checkpoint: &Path, out: &Path) -> Result<u64> {
+    let text = std::fs::read_to_string(checkpoint)
+        .with_context(|| format!("cannot read {}", checkpoint.display()))?;
+    let ck: Checkpoint = serde_json::from_str(&text)
+        .with_context(|| format!("checkpoint {} is unreadable", checkpoint.display()))?;
+    let trainer =
+        Trainer::resume(&ck, Params::default()).map_err(|e| anyhow::anyhow!("resume: {e}"))?;
+    export_model(&trainer.weights(), &ck.config, out, &[])?;
+    Ok(trainer.total_updates())
+}
+
 /// `cdpr train`.
 pub fn train(args: TrainArgs) -> Result<TrainSummary> {
     let mut cfg = match &args.config {
@@ -94,10 +107,12 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
         );
         let mut ck = ck;
         // Budgets given on the command line extend a resumed run; a configuration file also
-        // sets the imitation's and the behaviour cloning's schedule (a second phase).
+        // sets the teacher and the imitation's and the behaviour cloning's schedule (a second
+        // phase).
         ck.config.max_wall_s = cfg.max_wall_s;
         ck.config.max_updates = cfg.max_updates;
         if args.config.is_some() {
+            ck.config.detour = cfg.detour.clone();
             ck.config.imitation_updates = cfg.imitation_updates;
             ck.config.imitation_lr = cfg.imitation_lr;
             ck.config.bc_weight = cfg.bc_weight;
@@ -227,4 +242,37 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
             }
         },
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn export_writes_the_checkpoints_policy_and_refuses_a_bad_file() {
+        let dir = std::env::temp_dir().join(format!("cdpr-export-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let t = Trainer::new(TrainConfig::default(), Params::default());
+        let ck = t.checkpoint(0.0);
+        let ck_path = dir.join("run.ckpt.json");
+        std::fs::write(&ck_path, serde_json::to_string(&ck).unwrap()).unwrap();
+        let out = dir.join("last.onnx");
+        assert_eq!(export_checkpoint(&ck_path, &out).unwrap(), 0);
+        // The same bytes as exporting the trainer's weights directly.
+        let direct = dir.join("direct.onnx");
+        export_model(&t.weights(), &ck.config, &direct, &[]).unwrap();
+        assert_eq!(
+            std::fs::read(&out).unwrap(),
+            std::fs::read(&direct).unwrap()
+        );
+        SacPolicy::load(&out).unwrap();
+        // A missing or unreadable checkpoint: a clear error, nothing written.
+        let err = export_checkpoint(&dir.join("nope.json"), &dir.join("x.onnx")).unwrap_err();
+        assert!(format!("{err:#}").contains("cannot read"), "{err:#}");
+        std::fs::write(dir.join("bad.json"), "{").unwrap();
+        let err = export_checkpoint(&dir.join("bad.json"), &dir.join("x.onnx")).unwrap_err();
+        assert!(format!("{err:#}").contains("unreadable"), "{err:#}");
+        assert!(!dir.join("x.onnx").exists());
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

@@ -209,6 +209,15 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Export the policy a training checkpoint holds now (its last weights; `cdpr train`
+    /// exports its best evaluation's) as ONNX.
+    Export {
+        /// The checkpoint (`<out>.ckpt.json` of a `cdpr train` run).
+        checkpoint: PathBuf,
+        /// The ONNX file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Draw training curves (accumulated reward against episodes, like the paper's Fig. 7) from
     /// the summaries `cdpr train` wrote.
     PlotTraining {
@@ -380,6 +389,14 @@ fn main() -> Result<()> {
                 write(p, &text)?;
             }
             println!("{text}");
+            Ok(())
+        }
+        Command::Export { checkpoint, out } => {
+            let updates = learn::export_checkpoint(&checkpoint, &out)?;
+            eprintln!(
+                "export: the policy after {updates} updates -> {}",
+                out.display()
+            );
             Ok(())
         }
         Command::PlotTraining { summaries, out } => {
