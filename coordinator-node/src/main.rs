@@ -173,6 +173,12 @@ impl Node {
     }
 }
 
+/// The shared state of the callbacks and the main loop. A handler that panicked leaves it as it
+/// was: the next event carries on with it (the agent's own checks still apply).
+fn lock(m: &Mutex<Node>) -> std::sync::MutexGuard<'_, Node> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 fn main() -> Result<()> {
     cdpr_net::block_on(run())?
 }
@@ -218,7 +224,7 @@ async fn run() -> Result<()> {
     let _state_sub = {
         let node = node.clone();
         cdpr_net::subscribe_with(&session, keys.state(), move |s| {
-            let mut n = node.lock().unwrap_or_else(|p| p.into_inner());
+            let mut n = lock(&node);
             if let Err(e) = n.on_state(&s.payload().to_bytes()) {
                 eprintln!("warning: {e:#}");
             }
@@ -236,14 +242,14 @@ async fn run() -> Result<()> {
             s = alive_sub.recv_async() => {
                 let Ok(s) = s else { break };
                 if let Some((role, up)) = cdpr_net::peer_event(&keys, &s) {
-                    let mut n = node.lock().unwrap_or_else(|p| p.into_inner());
+                    let mut n = lock(&node);
                     if let Err(e) = n.on_peer(role, up) {
                         eprintln!("warning: {e:#}");
                     }
                 }
             }
             _ = stale_check.tick() => {
-                let mut n = node.lock().unwrap_or_else(|p| p.into_inner());
+                let mut n = lock(&node);
                 if !lockstep && !n.warned_stale && n.seq > 0
                     && n.last_state.elapsed() > Duration::from_millis(100) {
                     eprintln!("warning: state stale for 100 ms: no commands (the agents stop on their own)");

@@ -222,11 +222,9 @@ pub async fn publisher(session: &Session, key: String) -> Result<Publisher<'stat
         .map_err(|e| anyhow::anyhow!("cannot declare a publisher on {key}: {e}"))
 }
 
-/// Publishes one message.
+/// Publishes one message from async code (the same as [`put_now`]: a put does not wait).
 pub async fn put<M: Message>(p: &Publisher<'_>, msg: &M) -> Result<()> {
-    p.put(msg.to_json())
-        .await
-        .map_err(|e| anyhow::anyhow!("put on {}: {e}", p.key_expr()))
+    put_now(p, msg)
 }
 
 /// Publishes one message from synchronous code (a subscriber's callback). A put never blocks
@@ -346,7 +344,7 @@ where
         .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))
 }
 
-/// A subscriber with the default (FIFO) handler.
+/// The subscriber [`subscribe`] and [`watch_peers`] return: samples queue in a FIFO channel.
 pub type Subscriber = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>;
 
 /// A subscriber with the default (FIFO) handler.

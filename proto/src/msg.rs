@@ -77,9 +77,9 @@ fn finite3(v: DVec3, what: &'static str) -> Result<(), MessageError> {
     }
 }
 
-/// The header of a [`StateSnapshot`] (the same JSON, decoded without its positions): all a
-/// base agent needs to tell a live state stream from a stale one. Four agents decode every
-/// state at 50 Hz next to the coordinator, on the same machine in simulation.
+/// The header of a [`StateSnapshot`] (the same JSON, decoded without its positions): what a
+/// base agent in lockstep reads of each state (the simulator's clock and the snapshot to
+/// answer). In real time the agents take the state's freshness from their commands instead.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StateStamp {
     /// [`SCHEMA_VERSION`].

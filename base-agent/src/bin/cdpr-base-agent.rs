@@ -236,6 +236,12 @@ impl Agent {
     }
 }
 
+/// The shared state of the callbacks and the main loop. A handler that panicked leaves it as it
+/// was: the next event carries on with it (the agent's own checks still apply).
+fn lock(m: &Mutex<Agent>) -> std::sync::MutexGuard<'_, Agent> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 fn main() -> Result<()> {
     cdpr_net::block_on(run())?
 }
@@ -302,7 +308,7 @@ async fn run() -> Result<()> {
     let _cmd_sub = {
         let (agent, handle) = (agent.clone(), handle.clone());
         cdpr_net::subscribe_with(&session, keys.command(id), move |s| {
-            let mut a = agent.lock().unwrap_or_else(|p| p.into_inner());
+            let mut a = lock(&agent);
             let r = a.on_command(&s.payload().to_bytes());
             handle("command", r, &a);
         })
@@ -316,7 +322,7 @@ async fn run() -> Result<()> {
         let (agent, handle) = (agent.clone(), handle.clone());
         Some(
             cdpr_net::subscribe_with(&session, keys.state(), move |s| {
-                let mut a = agent.lock().unwrap_or_else(|p| p.into_inner());
+                let mut a = lock(&agent);
                 let r = a.on_state(&s.payload().to_bytes());
                 handle("state", r, &a);
             })
@@ -338,21 +344,21 @@ async fn run() -> Result<()> {
             s = alive_sub.recv_async() => {
                 let Ok(s) = s else { break };
                 if let Some((role, alive)) = cdpr_net::peer_event(&keys, &s) {
-                    let mut a = agent.lock().unwrap_or_else(|p| p.into_inner());
+                    let mut a = lock(&agent);
                     let r = a.on_peer(role, alive);
                     handle("peer", r, &a);
                 }
             }
             _ = ticker.tick() => {
-                let mut a = agent.lock().unwrap_or_else(|p| p.into_inner());
+                let mut a = lock(&agent);
                 let r = a.on_watchdog();
                 handle("watchdog", r, &a);
             }
-            _ = sigint.recv() => { agent.lock().unwrap_or_else(|p| p.into_inner()).core.shutdown(); }
-            _ = sigterm.recv() => { agent.lock().unwrap_or_else(|p| p.into_inner()).core.shutdown(); }
+            _ = sigint.recv() => { lock(&agent).core.shutdown(); }
+            _ = sigterm.recv() => { lock(&agent).core.shutdown(); }
             _ = finished.notified() => {}
         }
-        if agent.lock().unwrap_or_else(|p| p.into_inner()).done {
+        if lock(&agent).done {
             break;
         }
     }
