@@ -116,6 +116,28 @@ pub fn mesh_args(prefix: &str, ports: &[u16], k: usize) -> Vec<String> {
     a
 }
 
+/// What every launched node (and every process of the bench's references) gets: its own
+/// process group (the terminal's Ctrl-C goes to the launcher only), gossip off (every pair has
+/// its link in the arguments, `mesh_args`) and a scheduling niceness (`setpriority`, 0 =
+/// unchanged).
+pub fn prepare_child(c: &mut Command, nice: i32) {
+    c.process_group(0);
+    if std::env::var_os("CDPR_GOSSIP").is_none() {
+        c.env("CDPR_GOSSIP", "false");
+    }
+    if nice != 0 {
+        // SAFETY: setpriority is async-signal-safe and touches only the child.
+        unsafe {
+            c.pre_exec(move || {
+                if libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
+}
+
 /// The path of one of the project's binaries: in `$CDPR_BIN_DIR` if set, else next to this
 /// executable (or one folder up, for test executables in `target/*/deps`).
 pub fn sibling(name: &str) -> Result<PathBuf> {
@@ -192,23 +214,7 @@ impl Fleet {
 
     /// Spawns with a scheduling niceness (`setpriority`, 0 = unchanged).
     fn spawn_niced(&mut self, name: String, mut c: Command, nice: i32) -> Result<()> {
-        // Own process group: the terminal's Ctrl-C goes to the launcher only.
-        c.process_group(0);
-        // Every pair has its link in the arguments (mesh_args): no gossip.
-        if std::env::var_os("CDPR_GOSSIP").is_none() {
-            c.env("CDPR_GOSSIP", "false");
-        }
-        if nice != 0 {
-            // SAFETY: setpriority is async-signal-safe and touches only the child.
-            unsafe {
-                c.pre_exec(move || {
-                    if libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
-                        return Err(std::io::Error::last_os_error());
-                    }
-                    Ok(())
-                });
-            }
-        }
+        prepare_child(&mut c, nice);
         let child = c.spawn().with_context(|| format!("cannot start {name}"))?;
         self.procs.push(Proc { name, child });
         Ok(())

@@ -249,6 +249,18 @@ enum Command {
         #[arg(long)]
         connect: Vec<String>,
     },
+    /// A relay of the raw Zenoh fan-out reference (used by `cdpr bench`).
+    #[command(hide = true)]
+    ZenohRelay {
+        #[command(flatten)]
+        net: cdpr_net::NetArgs,
+        /// Play this base (else the coordinator).
+        #[arg(long)]
+        base: Option<u8>,
+        /// Size of each answer, bytes.
+        #[arg(long)]
+        bytes: usize,
+    },
 }
 
 fn main() -> Result<()> {
@@ -438,6 +450,7 @@ fn main() -> Result<()> {
             listen,
             connect,
         } => cdpr::netbench::pong(&prefix, listen, connect),
+        Command::ZenohRelay { net, base, bytes } => cdpr::netbench::relay(net, base, bytes),
     }
 }
 
@@ -615,13 +628,20 @@ struct NetworkBench {
     zenoh_pingpong_paced_us: Percentiles,
     /// Size of the ping-pong message (a base command on the wire).
     zenoh_pingpong_bytes: usize,
+    /// Raw Zenoh in the loop's own pattern and sizes, one state per control period: a state to
+    /// a relay process, four commands from it to four processes, each stamping its command on
+    /// receipt (`e2e_latency_us` with no control code: what the loop's transport costs at
+    /// least on this machine).
+    zenoh_fanout_paced_us: Percentiles,
     /// Whether Zenoh's low-latency transport was on (`CDPR_LOW_LATENCY`).
     low_latency_transport: bool,
 }
 
 /// Runs the distributed loop in real time for `network_s`, then the ping-pong references.
 fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBench> {
-    eprintln!("bench: {network_s} s of the distributed loop in real time, then a Zenoh ping-pong");
+    eprintln!(
+        "bench: {network_s} s of the distributed loop in real time, then raw Zenoh references"
+    );
     let lat = cdpr::netbench::distributed_latency(scenario_path, network_s)?;
     if lat.e2e_us.is_empty() {
         bail!("the distributed run recorded no latency sample");
@@ -638,10 +658,24 @@ fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBench> {
         compute_us: 205.123,
     })
     .len();
-    let period = Scenario::from_file(scenario_path)?
-        .params
-        .sim
-        .control_period_s;
+    let scenario = Scenario::from_file(scenario_path)?;
+    let period = scenario.params.sim.control_period_s;
+    let state = cdpr_sim::world::World::from_scenario(&scenario)?.snapshot();
+    let sizes = cdpr::netbench::FanoutSizes {
+        state: cdpr_proto::msg::Message::to_json(&state).len(),
+        command: bytes,
+        applied: cdpr_proto::msg::Message::to_json(&cdpr_proto::msg::AppliedVelocity {
+            schema: cdpr_proto::msg::SCHEMA_VERSION,
+            base_id: 1,
+            state_seq: 123_456,
+            cmd_seq: 123_456,
+            cmd_state_seq: 123_456,
+            v_mps: glam::DVec2::new(0.061_234_567_8, -0.012_345_678_9),
+            compute_us: 205.123,
+            t_apply_s: 1_765_681_234.521_234,
+        })
+        .len(),
+    };
     Ok(NetworkBench {
         e2e_latency_us: percentiles(lat.e2e_us),
         transport_overhead_us: percentiles(lat.transport_us),
@@ -652,6 +686,11 @@ fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBench> {
             Some(std::time::Duration::from_secs_f64(period)),
         )?),
         zenoh_pingpong_bytes: bytes,
+        zenoh_fanout_paced_us: percentiles(cdpr::netbench::fanout(
+            sizes,
+            500,
+            std::time::Duration::from_secs_f64(period),
+        )?),
         low_latency_transport: cdpr_net::NetConfig::default().with_env()?.low_latency,
     })
 }

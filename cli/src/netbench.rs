@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use serde::Deserialize;
+use zenoh::Wait;
 
 use crate::launch::{Fleet, Launch, free_ports, sibling, signal};
 
@@ -165,4 +166,192 @@ pub fn pong(prefix: &str, listen: Vec<String>, connect: Vec<String>) -> Result<(
         session.close().await.map_err(anyhow::Error::msg)?;
         Ok(())
     })
+}
+
+/// Child processes that are interrupted, then killed, when dropped (also when a bench fails).
+struct Children(Vec<std::process::Child>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for c in &self.0 {
+            signal(c, libc::SIGINT);
+        }
+        let until = Instant::now() + Duration::from_secs(3);
+        for c in &mut self.0 {
+            while matches!(c.try_wait(), Ok(None)) && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// A reference message: the sequence number, a timestamp, padded with `x` to `bytes`.
+fn stamped(seq: u64, t_s: f64, bytes: usize) -> Vec<u8> {
+    let mut v = Vec::with_capacity(bytes.max(16));
+    v.extend_from_slice(&seq.to_le_bytes());
+    v.extend_from_slice(&t_s.to_le_bytes());
+    v.resize(bytes.max(16), b'x');
+    v
+}
+
+fn unstamp(b: &[u8]) -> Option<(u64, f64)> {
+    let seq = u64::from_le_bytes(b.get(0..8)?.try_into().ok()?);
+    let t = f64::from_le_bytes(b.get(8..16)?.try_into().ok()?);
+    Some((seq, t))
+}
+
+/// Message sizes of the fan-out reference: those of the loop's own messages on the wire.
+#[derive(Debug, Clone, Copy)]
+pub struct FanoutSizes {
+    /// The state snapshot (sim to coordinator).
+    pub state: usize,
+    /// One base command (coordinator to each agent).
+    pub command: usize,
+    /// One applied velocity (each agent to the sim).
+    pub applied: usize,
+}
+
+/// Raw Zenoh in the distributed loop's own pattern, with no control code: this process plays
+/// the sim and publishes a state-sized message every `period`; a relay process plays the
+/// coordinator and answers each with four command-sized messages, one per base; four relay
+/// processes play the agents (with the agents' niceness) and answer with an applied-sized
+/// message stamped on receipt. Returns, as `e2e_latency_us` does, the time from publishing to
+/// each agent's stamp, us. Same session settings, threading and mesh as the launched nodes.
+pub fn fanout(sizes: FanoutSizes, rounds: usize, period: Duration) -> Result<Vec<f64>> {
+    let ports = free_ports(6)?;
+    let prefix = format!("cdpr/fanout-{}", std::process::id());
+    let mut children = Children(Vec::new());
+    let cdpr = sibling("cdpr")?;
+    for k in 0..5 {
+        let mut c = Command::new(&cdpr);
+        c.arg("zenoh-relay")
+            .args(crate::launch::mesh_args(&prefix, &ports, k));
+        if k < 4 {
+            c.args(["--base", &(k + 1).to_string()]);
+            c.args(["--bytes", &sizes.applied.to_string()]);
+        } else {
+            c.args(["--bytes", &sizes.command.to_string()]);
+        }
+        let nice = if k < 4 {
+            crate::launch::agent_niceness()
+        } else {
+            0
+        };
+        crate::launch::prepare_child(&mut c, nice);
+        children
+            .0
+            .push(c.spawn().context("cannot start a relay process")?);
+    }
+    let ep = |p: &u16| format!("tcp/127.0.0.1:{p}");
+    let net = cdpr_net::NetConfig {
+        prefix: prefix.clone(),
+        listen: vec![ep(&ports[5])],
+        connect: ports[..5].iter().map(ep).collect(),
+        gossip: false,
+        ..cdpr_net::NetConfig::default().with_env()?
+    };
+    cdpr_net::block_on(async move {
+        let session = net.open().await?;
+        let state = cdpr_net::publisher(&session, format!("{prefix}/state")).await?;
+        let applied = cdpr_net::subscribe(&session, format!("{prefix}/applied/*")).await?;
+        let mut e2e = Vec::with_capacity(4 * rounds);
+        let mut ticker = tokio::time::interval(period);
+        ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let start = Instant::now();
+        let mut seq = 0u64;
+        // Samples count from 20 periods after every relay first answered.
+        let mut counted_from: Option<u64> = None;
+        while e2e.len() < 4 * rounds {
+            ticker.tick().await;
+            seq += 1;
+            let t0 = cdpr_net::now_s();
+            state
+                .put(stamped(seq, t0, sizes.state))
+                .await
+                .map_err(anyhow::Error::msg)?;
+            // The four answers to this state, until the period ends.
+            let deadline = Instant::now() + period;
+            let mut answered = 0;
+            while answered < 4 {
+                let left = deadline.saturating_duration_since(Instant::now());
+                let Ok(Ok(s)) = tokio::time::timeout(left, applied.recv_async()).await else {
+                    break;
+                };
+                let Some((s_seq, t_agent)) = unstamp(&s.payload().to_bytes()) else {
+                    continue;
+                };
+                if s_seq == seq {
+                    answered += 1;
+                    if counted_from.is_some_and(|from| seq >= from) {
+                        e2e.push((t_agent - t0) * 1e6);
+                    }
+                }
+            }
+            if counted_from.is_none() {
+                if answered == 4 {
+                    counted_from = Some(seq + 20);
+                } else if start.elapsed() > Duration::from_secs(20) {
+                    bail!("the fan-out relays did not all answer within 20 s");
+                }
+            }
+        }
+        session.close().await.map_err(anyhow::Error::msg)?;
+        Ok(e2e)
+    })?
+}
+
+/// A relay process of [`fanout`]: the coordinator (four commands per state) or a base (one
+/// answer per command, stamped on receipt), answering in Zenoh callbacks as the nodes do.
+pub fn relay(net: cdpr_net::NetArgs, base: Option<u8>, bytes: usize) -> Result<()> {
+    cdpr_net::block_on(async move {
+        let net = net.apply(cdpr_net::NetConfig::default())?;
+        let prefix = net.prefix.clone();
+        let session = net.open().await?;
+        let _sub = match base {
+            None => {
+                let mut pubs = Vec::new();
+                for id in 1..=4 {
+                    pubs.push(cdpr_net::publisher(&session, format!("{prefix}/cmd/{id}")).await?);
+                }
+                cdpr_net::subscribe_with(&session, format!("{prefix}/state"), move |s| {
+                    if let Some((seq, _)) = unstamp(&s.payload().to_bytes()) {
+                        for p in &pubs {
+                            let _ = p.put(stamped(seq, 0.0, bytes)).wait();
+                        }
+                    }
+                })
+                .await?
+            }
+            Some(id) => {
+                let p = cdpr_net::publisher(&session, format!("{prefix}/applied/{id}")).await?;
+                cdpr_net::subscribe_with(&session, format!("{prefix}/cmd/{id}"), move |s| {
+                    if let Some((seq, _)) = unstamp(&s.payload().to_bytes()) {
+                        let _ = p.put(stamped(seq, cdpr_net::now_s(), bytes)).wait();
+                    }
+                })
+                .await?
+            }
+        };
+        let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
+        sigint.recv().await;
+        session.close().await.map_err(anyhow::Error::msg)?;
+        Ok(())
+    })?
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{stamped, unstamp};
+
+    #[test]
+    fn a_reference_message_carries_its_sequence_and_stamp_at_the_asked_size() {
+        let m = stamped(42, 1_765_681_234.5, 1234);
+        assert_eq!(m.len(), 1234);
+        assert_eq!(unstamp(&m), Some((42, 1_765_681_234.5)));
+        // Never shorter than its header; a truncated message is refused, not misread.
+        assert_eq!(stamped(7, 0.0, 3).len(), 16);
+        assert_eq!(unstamp(&m[..15]), None);
+    }
 }
