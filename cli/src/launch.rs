@@ -45,10 +45,28 @@ pub struct Proc {
     pub child: Child,
 }
 
+/// Child processes by role. Dropping them stops them as [`Procs::shutdown`] does: children
+/// never outlive their owner, also when it fails.
+#[derive(Default)]
+pub struct Procs(pub Vec<Proc>);
+
+impl std::ops::Deref for Procs {
+    type Target = Vec<Proc>;
+    fn deref(&self) -> &Vec<Proc> {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Procs {
+    fn deref_mut(&mut self) -> &mut Vec<Proc> {
+        &mut self.0
+    }
+}
+
 /// The running processes of one CDPR.
 pub struct Fleet {
     /// Every child, agents first.
-    pub procs: Vec<Proc>,
+    pub procs: Procs,
     /// Where the sim writes its summary and trace.
     pub dir: PathBuf,
     /// The key prefix of this run.
@@ -98,29 +116,33 @@ pub fn free_ports(n: usize) -> Result<Vec<u16>> {
         .collect()
 }
 
+/// The Zenoh endpoint of a loopback port.
+pub fn loopback(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
 /// The network flags of process `k` in a full mesh on the loopback: listen on `ports[k]`,
 /// connect to the processes before it (each pair is joined once, by the later one), under
 /// `prefix`.
 pub fn mesh_args(prefix: &str, ports: &[u16], k: usize) -> Vec<String> {
-    let endpoint = |p: u16| format!("tcp/127.0.0.1:{p}");
     let mut a = vec![
         "--prefix".to_string(),
         prefix.to_string(),
         "--listen".into(),
-        endpoint(ports[k]),
+        loopback(ports[k]),
     ];
     for p in &ports[..k] {
         a.push("--connect".into());
-        a.push(endpoint(*p));
+        a.push(loopback(*p));
     }
     a
 }
 
-/// What every launched node (and every process of the bench's references) gets: its own
+/// What every launched process gets: its own
 /// process group (the terminal's Ctrl-C goes to the launcher only), gossip off (every pair has
 /// its link in the arguments, `mesh_args`) and a scheduling niceness (`setpriority`, 0 =
 /// unchanged).
-pub fn prepare_child(c: &mut Command, nice: i32) {
+fn prepare_child(c: &mut Command, nice: i32) {
     c.process_group(0);
     if std::env::var_os("CDPR_GOSSIP").is_none() {
         c.env("CDPR_GOSSIP", "false");
@@ -167,7 +189,6 @@ impl Fleet {
     /// Starts the six processes.
     pub fn start(opts: &Launch) -> Result<Self> {
         let ports = free_ports(6)?;
-        let endpoint = |p: u16| format!("tcp/127.0.0.1:{p}");
         let nanos = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)?
             .subsec_nanos();
@@ -176,24 +197,26 @@ impl Fleet {
         std::fs::create_dir_all(&dir)?;
         let net_args = |k: usize| mesh_args(&prefix, &ports, k);
         let mut fleet = Fleet {
-            procs: Vec::new(),
+            procs: Procs::default(),
             dir: dir.clone(),
             prefix: prefix.clone(),
-            sim_endpoint: endpoint(ports[5]),
+            sim_endpoint: loopback(ports[5]),
         };
         let agent = sibling("cdpr-base-agent")?;
         for id in 1..=4u8 {
             let mut c = Command::new(&agent);
             c.args(["--id", &id.to_string(), "--clock", opts.clock]);
             c.args(net_args(id as usize - 1));
-            fleet.spawn_niced(format!("base-{id}"), c, agent_niceness())?;
+            fleet
+                .procs
+                .spawn(format!("base-{id}"), c, agent_niceness())?;
         }
         let mut c = Command::new(sibling("cdpr-coordinator")?);
         c.arg(opts.scenario);
         c.args(["--controller", opts.controller, "--clock", opts.clock]);
         c.arg("--model").arg(opts.model);
         c.args(net_args(4));
-        fleet.spawn("coordinator".into(), c)?;
+        fleet.procs.spawn("coordinator".into(), c, 0)?;
         let mut c = Command::new(sibling("cdpr-sim")?);
         c.arg("node").arg(opts.scenario);
         c.args(["--clock", opts.clock, "--controller", opts.controller]);
@@ -204,20 +227,8 @@ impl Fleet {
         }
         c.args(net_args(5));
         c.stdout(std::process::Stdio::null());
-        fleet.spawn("sim".into(), c)?;
+        fleet.procs.spawn("sim".into(), c, 0)?;
         Ok(fleet)
-    }
-
-    fn spawn(&mut self, name: String, c: Command) -> Result<()> {
-        self.spawn_niced(name, c, 0)
-    }
-
-    /// Spawns with a scheduling niceness (`setpriority`, 0 = unchanged).
-    fn spawn_niced(&mut self, name: String, mut c: Command, nice: i32) -> Result<()> {
-        prepare_child(&mut c, nice);
-        let child = c.spawn().with_context(|| format!("cannot start {name}"))?;
-        self.procs.push(Proc { name, child });
-        Ok(())
     }
 
     /// Waits for the sim to finish the scenario, watching for Ctrl-C and for a child dying.
@@ -227,7 +238,7 @@ impl Fleet {
                 self.shutdown();
                 bail!("interrupted: every process stopped, bases first");
             }
-            for p in &mut self.procs {
+            for p in self.procs.iter_mut() {
                 if let Some(status) = p.child.try_wait()? {
                     if p.name == "sim" {
                         return Ok(status);
@@ -243,6 +254,22 @@ impl Fleet {
         }
     }
 
+    /// Stops every child, bases first ([`Procs::shutdown`]).
+    pub fn shutdown(&mut self) {
+        self.procs.shutdown();
+    }
+}
+
+impl Procs {
+    /// Spawns `name` (`base-N`, `coordinator` or `sim`: the order [`Procs::shutdown`] stops
+    /// them in) with a scheduling niceness (`setpriority`, 0 = unchanged).
+    pub fn spawn(&mut self, name: String, mut c: Command, nice: i32) -> Result<()> {
+        prepare_child(&mut c, nice);
+        let child = c.spawn().with_context(|| format!("cannot start {name}"))?;
+        self.push(Proc { name, child });
+        Ok(())
+    }
+
     /// Stops every child: SIGINT to the agents (they brake to rest and exit), then to the
     /// coordinator and the sim; whatever is still running after a grace period is killed.
     pub fn shutdown(&mut self) {
@@ -251,11 +278,7 @@ impl Fleet {
             &["coordinator", "sim"],
         ];
         for group in groups {
-            for p in self
-                .procs
-                .iter_mut()
-                .filter(|p| group.contains(&p.name.as_str()))
-            {
+            for p in self.iter_mut().filter(|p| group.contains(&p.name.as_str())) {
                 if p.child.try_wait().ok().flatten().is_none() {
                     signal(&p.child, libc::SIGINT);
                 }
@@ -263,7 +286,6 @@ impl Fleet {
             let deadline = Instant::now() + Duration::from_secs(3);
             while Instant::now() < deadline
                 && self
-                    .procs
                     .iter_mut()
                     .filter(|p| group.contains(&p.name.as_str()))
                     .any(|p| p.child.try_wait().ok().flatten().is_none())
@@ -271,7 +293,7 @@ impl Fleet {
                 std::thread::sleep(Duration::from_millis(20));
             }
         }
-        for p in &mut self.procs {
+        for p in self.iter_mut() {
             if p.child.try_wait().ok().flatten().is_none() {
                 let _ = p.child.kill();
                 let _ = p.child.wait();
@@ -288,7 +310,7 @@ pub fn signal(child: &Child, sig: libc::c_int) {
     }
 }
 
-impl Drop for Fleet {
+impl Drop for Procs {
     fn drop(&mut self) {
         self.shutdown();
     }

@@ -642,55 +642,23 @@ fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBench> {
     eprintln!(
         "bench: {network_s} s of the distributed loop in real time, then raw Zenoh references"
     );
+    // Read before the run: a bad scenario fails at once.
+    let scenario = Scenario::from_file(scenario_path)?;
+    let period = std::time::Duration::from_secs_f64(scenario.params.sim.control_period_s);
+    let sizes = cdpr::netbench::WireSizes::of(&scenario)?;
     let lat = cdpr::netbench::distributed_latency(scenario_path, network_s)?;
     if lat.e2e_us.is_empty() {
         bail!("the distributed run recorded no latency sample");
     }
-    // The size of a base command on the wire, the message of the last hop.
-    let bytes = cdpr_proto::msg::Message::to_json(&cdpr_proto::msg::BaseCommand {
-        schema: cdpr_proto::msg::SCHEMA_VERSION,
-        base_id: 1,
-        seq: 123_456,
-        stamp_s: 1_765_681_234.521_234,
-        valid_until_s: 1_765_681_234.561_234,
-        v_mps: glam::DVec2::new(0.061_234_567_8, -0.012_345_678_9),
-        state_seq: 123_456,
-        compute_us: 205.123,
-    })
-    .len();
-    let scenario = Scenario::from_file(scenario_path)?;
-    let period = scenario.params.sim.control_period_s;
-    let state = cdpr_sim::world::World::from_scenario(&scenario)?.snapshot();
-    let sizes = cdpr::netbench::FanoutSizes {
-        state: cdpr_proto::msg::Message::to_json(&state).len(),
-        command: bytes,
-        applied: cdpr_proto::msg::Message::to_json(&cdpr_proto::msg::AppliedVelocity {
-            schema: cdpr_proto::msg::SCHEMA_VERSION,
-            base_id: 1,
-            state_seq: 123_456,
-            cmd_seq: 123_456,
-            cmd_state_seq: 123_456,
-            v_mps: glam::DVec2::new(0.061_234_567_8, -0.012_345_678_9),
-            compute_us: 205.123,
-            t_apply_s: 1_765_681_234.521_234,
-        })
-        .len(),
-    };
+    // The ping-pong's message: a base command, the message of the last hop.
+    let bytes = sizes.command;
     Ok(NetworkBench {
         e2e_latency_us: percentiles(lat.e2e_us),
         transport_overhead_us: percentiles(lat.transport_us),
         zenoh_pingpong_us: percentiles(cdpr::netbench::pingpong(bytes, 2000, None)?),
-        zenoh_pingpong_paced_us: percentiles(cdpr::netbench::pingpong(
-            bytes,
-            500,
-            Some(std::time::Duration::from_secs_f64(period)),
-        )?),
+        zenoh_pingpong_paced_us: percentiles(cdpr::netbench::pingpong(bytes, 500, Some(period))?),
         zenoh_pingpong_bytes: bytes,
-        zenoh_fanout_paced_us: percentiles(cdpr::netbench::fanout(
-            sizes,
-            500,
-            std::time::Duration::from_secs_f64(period),
-        )?),
+        zenoh_fanout_paced_us: percentiles(cdpr::netbench::fanout(sizes, 500, period)?),
         low_latency_transport: cdpr_net::NetConfig::default().with_env()?.low_latency,
     })
 }

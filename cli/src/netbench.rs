@@ -6,10 +6,16 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use cdpr_proto::msg::{AppliedVelocity, BaseCommand, Message, SCHEMA_VERSION};
+use cdpr_proto::scenario::Scenario;
+use cdpr_sim::World;
+use glam::DVec2;
 use serde::Deserialize;
 use zenoh::Wait;
 
-use crate::launch::{Fleet, Launch, free_ports, sibling, signal};
+use crate::launch::{
+    Fleet, Launch, Procs, agent_niceness, free_ports, loopback, mesh_args, sibling,
+};
 
 /// Latency samples the sim node wrote, us.
 #[derive(Deserialize)]
@@ -55,29 +61,22 @@ pub fn distributed_latency(scenario: &Path, seconds: f64) -> Result<LatencySampl
 /// back, or one every `pace` (the processes then sleep between messages, as in the control loop).
 pub fn pingpong(bytes: usize, rounds: usize, pace: Option<Duration>) -> Result<Vec<f64>> {
     let ports = free_ports(2)?;
-    let ep = |p: u16| format!("tcp/127.0.0.1:{p}");
     let prefix = format!("cdpr/pingpong-{}", std::process::id());
-    let mut child = Command::new(sibling("cdpr")?)
-        .args([
-            "zenoh-pong",
-            "--prefix",
-            &prefix,
-            "--listen",
-            &ep(ports[1]),
-            "--connect",
-            &ep(ports[0]),
-        ])
-        .spawn()
-        .context("cannot start the pong process")?;
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()?;
-    let result = rt.block_on(async {
+    let mut pong = Command::new(sibling("cdpr")?);
+    pong.args(["zenoh-pong", "--prefix", &prefix]).args([
+        "--listen",
+        &loopback(ports[1]),
+        "--connect",
+        &loopback(ports[0]),
+    ]);
+    // Stopped when this returns, also on an error.
+    let mut procs = Procs::default();
+    procs.spawn("coordinator".into(), pong, 0)?;
+    cdpr_net::block_on(async {
         let net = cdpr_net::NetConfig {
             prefix: prefix.clone(),
-            listen: vec![ep(ports[0])],
-            connect: vec![ep(ports[1])],
+            listen: vec![loopback(ports[0])],
+            connect: vec![loopback(ports[1])],
             ..cdpr_net::NetConfig::default().with_env()?
         };
         let session = net.open().await?;
@@ -128,19 +127,12 @@ pub fn pingpong(bytes: usize, rounds: usize, pace: Option<Duration>) -> Result<V
         }
         session.close().await.map_err(anyhow::Error::msg)?;
         Ok(rtt)
-    });
-    signal(&child, libc::SIGINT);
-    let _ = child.wait();
-    result
+    })?
 }
 
 /// The pong side: echoes every ping.
 pub fn pong(prefix: &str, listen: Vec<String>, connect: Vec<String>) -> Result<()> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()?;
-    rt.block_on(async {
+    cdpr_net::block_on(async {
         let net = cdpr_net::NetConfig {
             prefix: prefix.to_string(),
             listen,
@@ -165,26 +157,7 @@ pub fn pong(prefix: &str, listen: Vec<String>, connect: Vec<String>) -> Result<(
         }
         session.close().await.map_err(anyhow::Error::msg)?;
         Ok(())
-    })
-}
-
-/// Child processes that are interrupted, then killed, when dropped (also when a bench fails).
-struct Children(Vec<std::process::Child>);
-
-impl Drop for Children {
-    fn drop(&mut self) {
-        for c in &self.0 {
-            signal(c, libc::SIGINT);
-        }
-        let until = Instant::now() + Duration::from_secs(3);
-        for c in &mut self.0 {
-            while matches!(c.try_wait(), Ok(None)) && Instant::now() < until {
-                std::thread::sleep(Duration::from_millis(10));
-            }
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
+    })?
 }
 
 /// A reference message: the sequence number, a timestamp, padded with `x` to `bytes`.
@@ -202,15 +175,49 @@ fn unstamp(b: &[u8]) -> Option<(u64, f64)> {
     Some((seq, t))
 }
 
-/// Message sizes of the fan-out reference: those of the loop's own messages on the wire.
+/// Sizes of the loop's own messages on the wire, for the references.
 #[derive(Debug, Clone, Copy)]
-pub struct FanoutSizes {
-    /// The state snapshot (sim to coordinator).
+pub struct WireSizes {
+    /// The state snapshot (sim to coordinator) of the scenario's first period.
     pub state: usize,
     /// One base command (coordinator to each agent).
     pub command: usize,
     /// One applied velocity (each agent to the sim).
     pub applied: usize,
+}
+
+impl WireSizes {
+    /// The sizes in `scenario`, with every number at full precision as in a run.
+    pub fn of(scenario: &Scenario) -> Result<Self> {
+        let v = DVec2::new(0.061_234_567_8, -0.012_345_678_9);
+        let t = 1_765_681_234.521_234;
+        let state = World::from_scenario(scenario)?.snapshot();
+        let command = BaseCommand {
+            schema: SCHEMA_VERSION,
+            base_id: 1,
+            seq: 123_456,
+            stamp_s: t,
+            valid_until_s: 1_765_681_234.561_234,
+            v_mps: v,
+            state_seq: 123_456,
+            compute_us: 205.123,
+        };
+        let applied = AppliedVelocity {
+            schema: SCHEMA_VERSION,
+            base_id: 1,
+            state_seq: 123_456,
+            cmd_seq: 123_456,
+            cmd_state_seq: 123_456,
+            v_mps: v,
+            compute_us: 205.123,
+            t_apply_s: t,
+        };
+        Ok(Self {
+            state: state.to_json().len(),
+            command: command.to_json().len(),
+            applied: applied.to_json().len(),
+        })
+    }
 }
 
 /// Raw Zenoh in the distributed loop's own pattern, with no control code: this process plays
@@ -219,36 +226,28 @@ pub struct FanoutSizes {
 /// processes play the agents (with the agents' niceness) and answer with an applied-sized
 /// message stamped on receipt. Returns, as `e2e_latency_us` does, the time from publishing to
 /// each agent's stamp, us. Same session settings, threading and mesh as the launched nodes.
-pub fn fanout(sizes: FanoutSizes, rounds: usize, period: Duration) -> Result<Vec<f64>> {
+pub fn fanout(sizes: WireSizes, rounds: usize, period: Duration) -> Result<Vec<f64>> {
     let ports = free_ports(6)?;
     let prefix = format!("cdpr/fanout-{}", std::process::id());
-    let mut children = Children(Vec::new());
+    // Named as the roles they play: stopped agents first when this returns, also on an error.
+    let mut relays = Procs::default();
     let cdpr = sibling("cdpr")?;
     for k in 0..5 {
         let mut c = Command::new(&cdpr);
-        c.arg("zenoh-relay")
-            .args(crate::launch::mesh_args(&prefix, &ports, k));
+        c.arg("zenoh-relay").args(mesh_args(&prefix, &ports, k));
         if k < 4 {
             c.args(["--base", &(k + 1).to_string()]);
             c.args(["--bytes", &sizes.applied.to_string()]);
+            relays.spawn(format!("base-{}", k + 1), c, agent_niceness())?;
         } else {
             c.args(["--bytes", &sizes.command.to_string()]);
+            relays.spawn("coordinator".into(), c, 0)?;
         }
-        let nice = if k < 4 {
-            crate::launch::agent_niceness()
-        } else {
-            0
-        };
-        crate::launch::prepare_child(&mut c, nice);
-        children
-            .0
-            .push(c.spawn().context("cannot start a relay process")?);
     }
-    let ep = |p: &u16| format!("tcp/127.0.0.1:{p}");
     let net = cdpr_net::NetConfig {
         prefix: prefix.clone(),
-        listen: vec![ep(&ports[5])],
-        connect: ports[..5].iter().map(ep).collect(),
+        listen: vec![loopback(ports[5])],
+        connect: ports[..5].iter().map(|p| loopback(*p)).collect(),
         gossip: false,
         ..cdpr_net::NetConfig::default().with_env()?
     };

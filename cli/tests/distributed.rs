@@ -257,45 +257,33 @@ fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
     bin_dir();
     let path = root().join("scenarios/straight.toml");
     let ports = cdpr::launch::free_ports(6).unwrap();
-    let ep = |p: u16| format!("tcp/127.0.0.1:{p}");
+    let ep = cdpr::launch::loopback;
     let prefix = format!("cdpr/garbage-{}", std::process::id());
     let dir = std::env::temp_dir().join(format!("cdpr-garbage-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let mut fleet = Fleet {
-        procs: Vec::new(),
+        procs: cdpr::launch::Procs::default(),
         dir: dir.clone(),
         prefix: prefix.clone(),
         sim_endpoint: ep(ports[5]),
     };
     let net = |k: usize| cdpr::launch::mesh_args(&prefix, &ports, k);
     for id in 1..=4 {
-        let child = Command::new(cdpr::launch::sibling("cdpr-base-agent").unwrap())
-            .args(["--id", &id.to_string()])
-            .env("CDPR_GOSSIP", "false")
+        let mut c = Command::new(cdpr::launch::sibling("cdpr-base-agent").unwrap());
+        c.args(["--id", &id.to_string()])
             .args(net(id - 1))
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap();
-        fleet.procs.push(cdpr::launch::Proc {
-            name: format!("base-{id}"),
-            child,
-        });
+            .stderr(std::process::Stdio::null());
+        fleet.procs.spawn(format!("base-{id}"), c, 0).unwrap();
     }
-    let child = Command::new(cdpr::launch::sibling("cdpr-sim").unwrap())
-        .env("CDPR_GOSSIP", "false")
-        .arg("node")
+    let mut c = Command::new(cdpr::launch::sibling("cdpr-sim").unwrap());
+    c.arg("node")
         .arg(&path)
         .arg("--events")
         .arg(dir.join("events.jsonl"))
         .args(net(5))
         .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    fleet.procs.push(cdpr::launch::Proc {
-        name: "sim".into(),
-        child,
-    });
+        .stderr(std::process::Stdio::null());
+    fleet.procs.spawn("sim".into(), c, 0).unwrap();
 
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
