@@ -4,8 +4,14 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use cdpr_policy::{PolicyWeights, SacPolicy, onnx};
+use cdpr_coordinator::avoidance::AvoidanceController;
+use cdpr_coordinator::detour::{Detour, DetourConfig};
+use cdpr_coordinator::in_process::ControllerKind;
+use cdpr_policy::{PolicyWeights, SacController, SacPolicy, onnx};
 use cdpr_proto::params::Params;
+use cdpr_train::deploy::{
+    CoordinatorReport, DeployConfig, ScenarioOutcome, evaluate_in_coordinator,
+};
 use cdpr_train::env::{EnvConfig, EpisodeStats};
 use cdpr_train::eval::{
     ApfController, BatchController, EvalReport, PolicyController, TtcController, detour_controller,
@@ -99,8 +105,10 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
         let ck: Checkpoint = serde_json::from_str(&text)
             .with_context(|| format!("checkpoint {} is unreadable", paths.checkpoint.display()))?;
         eprintln!(
-            "train: resuming {} at {} updates, {} episodes, stage {}",
+            "train: resuming {} at {} updates ({} imitation, {} SAC), {} episodes, stage {}",
             paths.checkpoint.display(),
+            ck.updates + ck.bc_updates,
+            ck.bc_updates,
             ck.updates,
             ck.episodes,
             ck.stage
@@ -117,6 +125,7 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
             ck.config.imitation_lr = cfg.imitation_lr;
             ck.config.bc_weight = cfg.bc_weight;
             ck.config.bc_weight_final = cfg.bc_weight_final;
+            ck.config.deploy = cfg.deploy.clone();
         }
         Trainer::resume(&ck, params).map_err(|e| anyhow::anyhow!("resume: {e}"))?
     } else {
@@ -185,6 +194,8 @@ pub struct EvalArgs {
     pub controller: EvalController,
     /// ONNX file for `sac`.
     pub model: PathBuf,
+    /// Settings of `detour`.
+    pub detour: DetourConfig,
     /// Episodes.
     pub episodes: usize,
     /// Seed of the episodes.
@@ -195,6 +206,56 @@ pub struct EvalArgs {
     pub progress: bool,
 }
 
+/// `cdpr eval --in-coordinator`: random scenarios like the paper's experiments, with the
+/// training episodes' obstacles, through the full in-process coordinator (TTC, fusion, target
+/// handling) with `args.controller` as its avoidance controller.
+pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<ScenarioOutcome>)> {
+    let mut env_cfg = EnvConfig::default();
+    if args.controller == EvalController::Sac {
+        env_cfg = env_config_of(&SacPolicy::load(&args.model)?);
+    }
+    let name = match args.controller {
+        EvalController::Sac => "sac",
+        EvalController::Apf => "apf",
+        EvalController::Ttc => "ttc",
+        EvalController::Detour => "detour",
+    };
+    let model = args.model.clone();
+    let detour = args.detour.clone();
+    let controller = args.controller;
+    let mut make =
+        move |s: &cdpr_proto::scenario::Scenario| -> Option<Box<dyn AvoidanceController>> {
+            match controller {
+                // The file loaded above; a failure here would be a changed file, and the run then
+                // has the TTC alone (visible as contacts).
+                EvalController::Sac => SacController::load(&model, s.params.robot.v_max_mps)
+                    .ok()
+                    .map(|c| Box::new(c) as Box<dyn AvoidanceController>),
+                EvalController::Apf => ControllerKind::Apf.avoidance(s),
+                EvalController::Ttc => None,
+                EvalController::Detour => {
+                    Some(Box::new(Detour::new(detour.clone(), &s.params.robot)))
+                }
+            }
+        };
+    let label = format!("eval {name} in the coordinator");
+    let mut bar = progress_bar(&label);
+    let progress = args.progress;
+    Ok(evaluate_in_coordinator(
+        name,
+        &mut make,
+        &DeployConfig::default(),
+        &env_cfg,
+        args.episodes,
+        args.seed,
+        |d, t| {
+            if progress {
+                bar(d, t)
+            }
+        },
+    )?)
+}
+
 /// Loads the environment configuration a model was trained with (from its metadata), or the
 /// defaults.
 pub fn env_config_of(policy: &SacPolicy) -> EnvConfig {
@@ -203,6 +264,15 @@ pub fn env_config_of(policy: &SacPolicy) -> EnvConfig {
         .and_then(|j| serde_json::from_str::<TrainConfig>(j).ok())
         .map(|c| c.env)
         .unwrap_or_default()
+}
+
+/// The detour planner's settings from a TOML file (`DetourConfig`), or its defaults.
+pub fn detour_config(path: Option<&Path>) -> Result<DetourConfig> {
+    let Some(p) = path else {
+        return Ok(DetourConfig::default());
+    };
+    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+    toml::from_str(&text).with_context(|| format!("{}", p.display()))
 }
 
 /// `cdpr eval`.
@@ -221,7 +291,11 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
         }
         EvalController::Apf => Box::new(ApfController::new(&params)),
         EvalController::Ttc => Box::new(TtcController::new(&params)),
-        EvalController::Detour => Box::new(detour_controller(&params, env_cfg.decision_periods)),
+        EvalController::Detour => Box::new(detour_controller(
+            &params,
+            args.detour.clone(),
+            env_cfg.decision_periods,
+        )),
     };
     if args.nominal {
         env_cfg = env_cfg.nominal();

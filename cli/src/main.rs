@@ -16,6 +16,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use cdpr_coordinator::CycleOutput;
 use cdpr_coordinator::avoidance::AvoidanceController;
+use cdpr_coordinator::detour::Detour;
 use cdpr_coordinator::in_process::{self, ControllerKind, InProcessRun};
 use cdpr_policy::SacController;
 use cdpr_proto::scenario::Scenario;
@@ -62,11 +63,15 @@ impl ControllerArg {
         self,
         scenario: &Scenario,
         model: &Path,
+        detour: Option<&Path>,
     ) -> Result<Option<Box<dyn AvoidanceController>>> {
         Ok(match self {
             ControllerArg::Ttc => ControllerKind::Ttc.avoidance(scenario),
             ControllerArg::Apf => ControllerKind::Apf.avoidance(scenario),
-            ControllerArg::Detour => ControllerKind::Detour.avoidance(scenario),
+            ControllerArg::Detour => Some(Box::new(Detour::new(
+                learn::detour_config(detour)?,
+                &scenario.params.robot,
+            ))),
             ControllerArg::Sac => Some(Box::new(SacController::load(
                 model,
                 scenario.params.robot.v_max_mps,
@@ -131,6 +136,9 @@ enum Command {
         /// The learned policy for `--controller sac`.
         #[arg(long, default_value = DEFAULT_MODEL)]
         model: PathBuf,
+        /// Settings of `--controller detour` (TOML of `DetourConfig`; default: its defaults).
+        #[arg(long)]
+        detour_config: Option<PathBuf>,
         /// Write the summary JSON here (it is printed on stdout too).
         #[arg(long)]
         summary: Option<PathBuf>,
@@ -190,6 +198,9 @@ enum Command {
         /// The policy for `sac`.
         #[arg(long, default_value = DEFAULT_MODEL)]
         model: PathBuf,
+        /// Settings of `detour` (TOML of `DetourConfig`; default: its defaults).
+        #[arg(long)]
+        detour_config: Option<PathBuf>,
         /// Episodes.
         #[arg(long, default_value_t = 200)]
         episodes: usize,
@@ -202,6 +213,12 @@ enum Command {
         /// Without observation noise, action latency and base lag.
         #[arg(long)]
         nominal: bool,
+        /// Instead of training episodes: random scenarios like the paper's experiments (a
+        /// straight 3 m path at 0.06 m/s, an obstacle of the training ranges that stops on it,
+        /// half of them moving in first) through the full coordinator (TTC + avoidance +
+        /// fusion); `--episodes` of them. Success: no contact and the goal reached.
+        #[arg(long, conflicts_with = "nominal")]
+        in_coordinator: bool,
         /// Write every episode's statistics here (JSON array).
         #[arg(long)]
         per_episode: Option<PathBuf>,
@@ -275,6 +292,7 @@ fn main() -> Result<()> {
             clock,
             controller,
             model,
+            detour_config,
             summary,
             plot,
             telemetry,
@@ -295,7 +313,7 @@ fn main() -> Result<()> {
             }
             let scenario = Scenario::from_file(&scenario)?;
             let keep_trace = plot.is_some() || trace.is_some();
-            let avoidance = controller.avoidance(&scenario, &model)?;
+            let avoidance = controller.avoidance(&scenario, &model, detour_config.as_deref())?;
             let out = run_in_process(&scenario, avoidance, keep_trace, !quiet)?;
             if let Some(p) = &trace {
                 write(
@@ -372,10 +390,12 @@ fn main() -> Result<()> {
         Command::Eval {
             controller,
             model,
+            detour_config,
             episodes,
             seed,
             json,
             nominal,
+            in_coordinator,
             per_episode,
             quiet,
         } => {
@@ -385,18 +405,31 @@ fn main() -> Result<()> {
                 EvalControllerArg::Ttc => EvalController::Ttc,
                 EvalControllerArg::Detour => EvalController::Detour,
             };
-            let (report, episodes) = learn::eval(&EvalArgs {
+            let args = EvalArgs {
                 controller,
                 model,
+                detour: learn::detour_config(detour_config.as_deref())?,
                 episodes,
                 seed,
                 nominal,
                 progress: !quiet,
-            })?;
+            };
+            let (text, each) = if in_coordinator {
+                let (report, each) = learn::eval_in_coordinator(&args)?;
+                (
+                    serde_json::to_string_pretty(&report)?,
+                    serde_json::to_string(&each)?,
+                )
+            } else {
+                let (report, each) = learn::eval(&args)?;
+                (
+                    serde_json::to_string_pretty(&report)?,
+                    serde_json::to_string(&each)?,
+                )
+            };
             if let Some(p) = &per_episode {
-                write(p, &serde_json::to_string(&episodes)?)?;
+                write(p, &each)?;
             }
-            let text = serde_json::to_string_pretty(&report)?;
             if let Some(p) = &json {
                 write(p, &text)?;
             }

@@ -22,10 +22,10 @@
 //! With `over` (off by default), an obstacle low enough for the MP to clear is passed over
 //! instead: the formation lines up with the obstacle's centre, spreads into a rectangle wide
 //! across the path (lifting the MP), passes with the bases on both sides, and closes again past
-//! it. It solves every static low obstacle of the training episodes but only 42 of 59 low
-//! obstacles overall (seeds of `cdpr eval --seed 11`): a low obstacle still moving while the
-//! bases straddle it walks into one of them, and the state (one snapshot) does not say which
-//! obstacles move.
+//! it. It solves every static low obstacle of 1000 training episodes (142 of 142, `cdpr eval
+//! --controller detour --detour-config` with `over = true`, seed 77) but only 57 of the 124
+//! moving ones: a low obstacle still moving while the bases straddle it walks into one of them,
+//! and the state (one snapshot) does not say which obstacles move.
 
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::params::RobotParams;
@@ -75,9 +75,21 @@ pub struct DetourConfig {
     /// Angle of each base from the direction of travel while passing over, degrees (a
     /// rectangle wide across the path: the obstacle passes between the bases).
     pub over_angle_deg: f64,
+    /// Sideways distance from each straddling base's centre to the obstacle's surface, m (the
+    /// bases' boxes reach 0.18 m from their centres): the formation spreads at least this wide,
+    /// even where a lower lift would do.
+    pub over_base_clearance_m: f64,
     /// The MP goes this far past the obstacle's far side before the formation closes again
     /// (the rear cables must be clear of the obstacle as the MP sinks), m.
     pub over_pass_m: f64,
+    /// Passing over starts only for an obstacle whose centre lies at most this far from the
+    /// MP's straight line to the target, m (once the formation has lifted it goes on). Moving
+    /// obstacles of the training episodes come in from the side and stop near that line: one
+    /// already close to it has little way left to walk into a straddling base.
+    pub over_max_offset_m: f64,
+    /// Passing over starts only while the obstacle's surface is at least this far from the MP,
+    /// m (see `over_max_offset_m`).
+    pub over_commit_m: f64,
     /// Smallest distance between neighbouring bases, centre to centre, m (the bases' boxes,
     /// 0.30 x 0.20, never touch beyond their diagonal, 0.36).
     pub min_spacing_m: f64,
@@ -88,9 +100,9 @@ impl Default for DetourConfig {
         Self {
             cruise_mps: 0.18,
             k_target_per_s: 1.5,
-            clearance_m: 0.38,
+            clearance_m: 0.42,
             target_margin_m: 0.03,
-            min_clearance_m: 0.30,
+            min_clearance_m: 0.40,
             k_shape_per_s: 4.0,
             gap_near_deg: 160.0,
             gap_near_m: 0.35,
@@ -104,6 +116,9 @@ impl Default for DetourConfig {
             over_lift_m: 0.7,
             over_angle_deg: 65.0,
             over_pass_m: 0.35,
+            over_max_offset_m: 0.15,
+            over_commit_m: 0.5,
+            over_base_clearance_m: 0.26,
         }
     }
 }
@@ -210,6 +225,11 @@ impl Detour {
         self.drive(state, plan)
     }
 
+    /// Whether the planner passes over the obstacle in this state (else it goes round).
+    pub fn passing_over(&self, state: &OacState) -> bool {
+        self.plan_over(state).is_some()
+    }
+
     /// Whether the MP can pass over an obstacle of height `h`.
     fn can_pass_over(&self, h: f64) -> bool {
         let c = &self.config;
@@ -248,7 +268,16 @@ impl Detour {
             return None;
         }
         let surface = o.length() - r_o;
-        let lift = self.radius_for(h + self.robot.mp_radius_m + c.over_clearance_m + 0.02);
+        // Starting to pass over: an obstacle near the MP's line to the target, still far enough
+        // for the formation to spread before it (a nearer one, just arrived, is gone round).
+        // Once the MP has risen (`high`) the pass goes on.
+        let offset = cdpr_sim::geometry::point_segment_distance_2d(o, DVec2::ZERO, t);
+        if !high && past < 0.0 && (offset > c.over_max_offset_m || surface < c.over_commit_m) {
+            return None;
+        }
+        let lift = self
+            .radius_for(h + self.robot.mp_radius_m + c.over_clearance_m + 0.02)
+            .max((r_o + c.over_base_clearance_m) / c.over_angle_deg.to_radians().sin());
         let (v_mp, radius, dir) = if passed {
             // Past it: hold while the formation closes and the MP sinks.
             (DVec2::ZERO, r_nom, d)
@@ -261,7 +290,7 @@ impl Detour {
             let lat = (-o).dot(d.perp());
             let to_go = (r_o + c.over_pass_m + 0.05 - past).max(0.0);
             let aligned = (1.0 - lat.abs() / 0.08).clamp(0.0, 1.0);
-            let forward = if past < -(r_o + 0.1) { aligned } else { 1.0 };
+            let forward = aligned;
             // Not yet high enough to clear the top: do not come closer.
             let clear = mp_z - self.robot.mp_radius_m >= h + 0.5 * c.over_clearance_m;
             let fwd = if !clear && surface < 0.15 {

@@ -5,11 +5,12 @@
 
 use std::path::{Path, PathBuf};
 
-use cdpr_coordinator::in_process::run_with;
+use cdpr_coordinator::in_process::{ControllerKind, run_with};
 use cdpr_policy::{SacController, SacPolicy};
 use cdpr_proto::params::Params;
 use cdpr_sim::run::Summary;
 use cdpr_tests::{inline, offset_low, shipped};
+use cdpr_train::deploy::{DeployConfig, evaluate_in_coordinator};
 use cdpr_train::env::EnvConfig;
 use cdpr_train::eval::{ApfController, PolicyController, evaluate};
 use cdpr_train::trainer::TrainConfig;
@@ -106,4 +107,34 @@ path = [{ t_s = 0.0, xy = [2.2, 0.4] }, { t_s = 8.0, xy = [1.3, 1.25] }]
         assert_eq!(out.total_collisions(), 0, "{}: {out:#?}", s.name);
         assert!(out.reached_goal, "{}: {out:#?}", s.name);
     }
+}
+
+/// Twenty random scenarios like the paper's experiments (a straight path at 0.06 m/s, an
+/// obstacle of the training ranges that stops on it, half of them moving in first) through the
+/// full coordinator: the policy trained with rollouts inside the coordinator reaches the goal
+/// without contact in nearly all of them (measured: 20 of 20 with this seed; 95 of 100 with
+/// seed 2027, the same as its teacher), clearly more than the APF (13 of 20).
+#[test]
+fn sac_avoids_random_obstacles_inside_the_coordinator() {
+    let params = Params::default();
+    let policy = SacPolicy::load(&model()).expect("models/oac.onnx loads");
+    let env = env_config(&policy);
+    let v_max = params.robot.v_max_mps;
+    let mut sac = |_: &cdpr_proto::scenario::Scenario| {
+        Some(
+            Box::new(SacController::load(&model(), v_max).expect("model loads"))
+                as Box<dyn cdpr_coordinator::avoidance::AvoidanceController>,
+        )
+    };
+    let cfg = DeployConfig::default();
+    let (report, each) =
+        evaluate_in_coordinator("sac", &mut sac, &cfg, &env, 20, 20_261_215, |_, _| {}).unwrap();
+    assert!(report.success_rate >= 0.9, "{report:#?} {each:#?}");
+    let mut apf = |s: &cdpr_proto::scenario::Scenario| ControllerKind::Apf.avoidance(s);
+    let (apf, _) =
+        evaluate_in_coordinator("apf", &mut apf, &cfg, &env, 20, 20_261_215, |_, _| {}).unwrap();
+    assert!(
+        report.success_rate > apf.success_rate,
+        "{report:#?} {apf:#?}"
+    );
 }

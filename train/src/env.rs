@@ -184,6 +184,12 @@ pub struct EpisodeStats {
     pub contact_periods_by_kind: [u32; 5],
     /// Closest approach of the MP to the target, m.
     pub min_target_distance_m: f64,
+    /// The episode's obstacle: its height, m (to tell failures apart).
+    #[serde(default)]
+    pub obstacle_height_m: f64,
+    /// When it stops, s (0: it stands from the start).
+    #[serde(default)]
+    pub obstacle_stops_at_s: f64,
 }
 
 impl EpisodeStats {
@@ -218,7 +224,8 @@ pub struct EpisodeLayout {
     pub a_max_mps2: f64,
 }
 
-fn uniform(rng: &mut ChaCha8Rng, r: [f64; 2]) -> f64 {
+/// A draw from `[r[0], r[1])` (`r[0]` when the range is empty).
+pub(crate) fn uniform(rng: &mut ChaCha8Rng, r: [f64; 2]) -> f64 {
     if r[1] > r[0] {
         rng.random_range(r[0]..r[1])
     } else {
@@ -310,6 +317,7 @@ impl Env {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let layout = draw_layout(&cfg, &params, &mut rng);
         let world = Self::world_for(&params, &layout);
+        let stats = Self::fresh_stats(&layout);
         let mut env = Self {
             cfg,
             base_params: params,
@@ -320,14 +328,16 @@ impl Env {
             prev_action: [0.0; ACTION_DIM],
             applied: [DVec2::ZERO; NUM_BASES],
             decisions: 0,
-            stats: Self::fresh_stats(),
+            stats,
         };
         env.restart();
         env
     }
 
-    fn fresh_stats() -> EpisodeStats {
+    fn fresh_stats(layout: &EpisodeLayout) -> EpisodeStats {
         EpisodeStats {
+            obstacle_height_m: layout.obstacle.height_m,
+            obstacle_stops_at_s: layout.obstacle.path.last().map_or(0.0, |p| p.t_s),
             ret: 0.0,
             ret_r2: 0.0,
             decisions: 0,
@@ -359,7 +369,7 @@ impl Env {
         self.prev_action = [0.0; ACTION_DIM];
         self.applied = [DVec2::ZERO; NUM_BASES];
         self.decisions = 0;
-        self.stats = Self::fresh_stats();
+        self.stats = Self::fresh_stats(&self.layout);
         self.stats.min_target_distance_m = self.target_distance_m();
     }
 

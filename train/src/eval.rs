@@ -137,9 +137,13 @@ impl BatchPolicy for Detour {
 
 /// The detour planner with its default settings as an evaluation controller, deciding every
 /// `decision_periods` control periods like the policy it teaches.
-pub fn detour_controller(params: &Params, decision_periods: u32) -> PolicyController<Detour> {
+pub fn detour_controller(
+    params: &Params,
+    config: DetourConfig,
+    decision_periods: u32,
+) -> PolicyController<Detour> {
     PolicyController {
-        policy: Detour::new(DetourConfig::default(), &params.robot),
+        policy: Detour::new(config, &params.robot),
         decision_periods,
         name: "detour".into(),
     }

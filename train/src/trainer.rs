@@ -17,6 +17,8 @@ use crate::eval::{BatchPolicy, EvalReport, PolicyController, evaluate};
 use crate::nets::{dense, load_dense};
 use crate::sac::{Replay, Sac, SacConfig, Transition, UpdateStats};
 use cdpr_coordinator::detour::Detour;
+
+use crate::deploy::{DeployConfig, random_scenario, rollout};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -106,6 +108,9 @@ pub struct TrainConfig {
     pub env: EnvConfig,
     /// The learner.
     pub sac: SacConfig,
+    /// Rollouts of the policy inside the full coordinator during the imitation, labelled by the
+    /// teacher (`crate::deploy`).
+    pub deploy: DeployConfig,
 }
 
 impl Default for TrainConfig {
@@ -143,6 +148,7 @@ impl Default for TrainConfig {
             bc_weight_final: 2.0,
             env: EnvConfig::default(),
             sac: SacConfig::default(),
+            deploy: DeployConfig::default(),
         }
     }
 }
@@ -309,6 +315,10 @@ pub struct Trainer {
     teacher_episodes: u64,
     rng: ChaCha8Rng,
     bc_updates: u64,
+    /// The teacher's labels of the states the policy met inside the coordinator.
+    deploy_replay: Replay,
+    deploy_rng: ChaCha8Rng,
+    deploy_rollouts: u64,
 }
 
 /// `a` at `f = 0`, `b` at `f = 1`, linear in between (the run's schedules).
@@ -363,6 +373,9 @@ impl Trainer {
             teacher_episodes: 0,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7EAC_4E55),
             bc_updates: 0,
+            deploy_replay: Replay::new(cfg.deploy.capacity.max(1)),
+            deploy_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xDE91_0700),
+            deploy_rollouts: 0,
             cfg,
             params,
         }
@@ -599,6 +612,50 @@ impl Trainer {
         }
     }
 
+    /// One rollout of the current policy inside the coordinator (`crate::deploy`); its labelled
+    /// states go to the deployment buffer. Returns the log line.
+    fn deploy_rollout(&mut self) -> Option<String> {
+        let teacher = self.teacher.clone()?;
+        let scenario = random_scenario(&self.cfg.deploy, &self.cfg.env, &mut self.deploy_rng);
+        let result = rollout(
+            &scenario,
+            self.weights(),
+            teacher,
+            self.cfg.env.decision_periods,
+            &self.cfg.deploy,
+        );
+        let (labels, summary) = match result {
+            Ok(r) => r,
+            Err(e) => return Some(format!("deploy rollout failed: {e}")),
+        };
+        let scale = self.params.robot.v_max_mps as f32;
+        for (state, label) in &labels {
+            let x = self.sac.normaliser.apply(state);
+            let s: [f32; STATE_DIM] = std::array::from_fn(|j| x[j]);
+            let l = label.map(|v| (v / scale).clamp(-1.0, 1.0));
+            self.deploy_replay.push(&Transition {
+                s,
+                a: l,
+                r: 0.0,
+                s2: s,
+                done: 1.0,
+                teacher: l,
+                teacher_w: 1.0,
+            });
+        }
+        self.deploy_rollouts += 1;
+        let contacts: u64 = summary.collisions.values().sum();
+        Some(format!(
+            "deploy rollout {}: {} labelled states ({} held) | contact periods {} | goal {} | final error {:.2} m",
+            self.deploy_rollouts,
+            labels.len(),
+            self.deploy_replay.len(),
+            contacts,
+            summary.reached_goal,
+            summary.final_error_m
+        ))
+    }
+
     fn maybe_switch_stage(&mut self) {
         if self.stage != 1 {
             return;
@@ -634,6 +691,8 @@ impl Trainer {
         let mut next_ckpt = (self.total_updates() / self.cfg.checkpoint_every_updates + 1)
             * self.cfg.checkpoint_every_updates;
         let mut updates_since_log = 0u64;
+        let every = self.cfg.deploy.every_updates;
+        let mut next_deploy = (every > 0).then(|| (self.total_updates() / every + 1) * every);
         loop {
             let w = wall(&start, self.wall_before_s);
             if self.total_updates() >= self.cfg.max_updates || w >= self.cfg.max_wall_s {
@@ -644,7 +703,16 @@ impl Trainer {
                 if self.replay.len() >= self.cfg.warmup_transitions {
                     for _ in 0..self.cfg.imitation_updates_per_step {
                         let t0 = Instant::now();
-                        let bc = self.sac.bc_update(&self.replay, self.cfg.imitation_lr);
+                        let from_deploy = self.deploy_replay.len() >= self.cfg.deploy.min_states
+                            && self
+                                .deploy_rng
+                                .random_bool(self.cfg.deploy.bc_share.clamp(0.0, 1.0));
+                        let replay = if from_deploy {
+                            &self.deploy_replay
+                        } else {
+                            &self.replay
+                        };
+                        let bc = self.sac.bc_update(replay, self.cfg.imitation_lr);
                         self.update_ms.push(t0.elapsed().as_secs_f32() * 1e3);
                         self.losses_finite &= bc.is_finite();
                         self.last_stats.bc_loss = bc;
@@ -664,6 +732,13 @@ impl Trainer {
                 }
             }
             self.maybe_switch_stage();
+            if let Some(n) = next_deploy.filter(|n| self.imitating() && self.total_updates() >= *n)
+            {
+                next_deploy = Some(n + every);
+                if let Some(line) = self.deploy_rollout() {
+                    log(&line);
+                }
+            }
             let w = wall(&start, self.wall_before_s);
             if self.total_updates() >= next_eval {
                 next_eval += self.cfg.eval_every_updates;

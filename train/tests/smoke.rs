@@ -3,6 +3,7 @@
 //! left it. Without a teacher the run is plain SAC from random warm-up actions.
 
 use cdpr_proto::params::Params;
+use cdpr_train::deploy::DeployConfig;
 use cdpr_train::sac::SacConfig;
 use cdpr_train::trainer::{Checkpoint, TrainConfig, Trainer};
 
@@ -25,6 +26,14 @@ fn tiny(stages: u8) -> TrainConfig {
             batch: 32,
             replay_capacity: 10_000,
             ..SacConfig::default()
+        },
+        // One rollout inside the coordinator during the imitation, on a short path.
+        deploy: DeployConfig {
+            every_updates: 15,
+            min_states: 1,
+            path_m: 0.9,
+            obstacle_along_m: [0.5, 0.6],
+            ..DeployConfig::default()
         },
         ..TrainConfig::default()
     }
@@ -56,6 +65,12 @@ fn a_short_two_stage_run_imitates_trains_switches_and_resumes() {
     assert_eq!(summary.evals.len(), 1);
     assert!(
         lines.iter().any(|l| l.starts_with("imitation")),
+        "{lines:?}"
+    );
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with("deploy rollout 1:") && !l.contains(" 0 labelled")),
         "{lines:?}"
     );
     assert!(lines.iter().any(|l| l.starts_with("stage")), "{lines:?}");

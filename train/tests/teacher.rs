@@ -13,9 +13,10 @@ use cdpr_train::sac::{Replay, Sac, SacConfig, Transition};
 fn the_teacher_solves_the_training_episodes() {
     let params = Params::default();
     let cfg = EnvConfig::default();
-    let mut ctrl = detour_controller(&params, cfg.decision_periods);
+    let mut ctrl = detour_controller(&params, DetourConfig::default(), cfg.decision_periods);
     let (r, _) = evaluate(&mut ctrl, &cfg, &params, 100, 424_242, 50, |_, _| {});
-    // Measured 0.994 on 500 episodes (`cdpr eval --controller detour`).
+    // Measured 0.995, 0.999 and 0.994 on 1000 episodes of seeds 77, 5 and 2024
+    // (`cdpr eval --controller detour --episodes 1000 --seed S`).
     assert!(r.success_rate >= 0.95, "{r:#?}");
     assert_eq!(r.overstretch_rate, 0.0, "{r:#?}");
 }

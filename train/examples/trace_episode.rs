@@ -1,0 +1,70 @@
+//! Prints one evaluation episode of the detour teacher, decision by decision, to see how it
+//! fails: `cargo run --release -p cdpr-train --example trace_episode -- SEED INDEX [DETOUR.toml]`.
+
+use cdpr_coordinator::avoidance::to_action;
+use cdpr_coordinator::detour::{Detour, DetourConfig};
+use cdpr_proto::params::Params;
+use cdpr_sim::oac::{OacState, RewardStage};
+use cdpr_train::env::{Env, EnvConfig, episode_seed};
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let seed: u64 = args.get(1).map_or(Ok(77), |s| s.parse())?;
+    let k: u64 = args.get(2).map_or(Ok(0), |s| s.parse())?;
+    let cfg: DetourConfig = match args.get(3) {
+        Some(p) => toml::from_str(&std::fs::read_to_string(p)?)?,
+        None => DetourConfig::default(),
+    };
+    let params = Params::default();
+    let det = Detour::new(cfg, &params.robot);
+    let mut env = Env::new(
+        EnvConfig::default(),
+        params.clone(),
+        RewardStage::Two,
+        episode_seed(seed, k),
+    );
+    println!("{:?}", env.layout());
+    loop {
+        // The noisy observation, as the evaluation's controllers see it.
+        let o = env.observe();
+        let state = OacState(std::array::from_fn(|k| f64::from(o[k])));
+        let v = det.velocities(&state);
+        let mode = if det.passing_over(&state) {
+            "over"
+        } else {
+            "round"
+        };
+        let a = to_action(&v).map(|x| x as f32);
+        let w = env.world();
+        let mp = w.platform().p;
+        let o = env.obstacle();
+        let gaps: Vec<String> = w
+            .bases()
+            .iter()
+            .map(|b| {
+                format!(
+                    "{:.2}",
+                    (b.p.truncate() - o.p.truncate()).length() - o.radius_m()
+                )
+            })
+            .collect();
+        let res = env.step(&a);
+        println!(
+            "{mode} mp ({:.2} {:.2} {:.2}) obst ({:.2} {:.2}) base-surface {:?} contact {:?} v0 ({:.2} {:.2})",
+            mp.x,
+            mp.y,
+            mp.z,
+            o.p.x,
+            o.p.y,
+            gaps,
+            env.stats().contact_periods_by_kind,
+            v[0].x,
+            v[0].y
+        );
+        if res.outcome.done() {
+            println!("{:?}", env.stats());
+            break;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,333 @@
+//! DAgger on the deployment's own states (Ross et al. 2011): the policy being trained runs
+//! inside the full in-process coordinator (TTC, target tracking, avoidance target, fusion of
+//! eq. 13-14) on a random scenario like the paper's experiments, and the teacher labels every
+//! state the policy decides on.
+//!
+//! Why: the training episodes end when the MP reaches a target 0.25-0.50 m past the obstacle,
+//! with the policy alone in control. In the coordinator, the policy keeps deciding after that,
+//! with the tracked target a few centimetres ahead, the obstacle behind and the TTC's velocities
+//! mixed into its own. A policy that never saw those states can push against the TTC until the
+//! fused commands cancel and the formation stalls (docs/LEARNING.md). Labels of exactly those
+//! states teach it what the teacher would do there.
+
+use std::sync::{Arc, Mutex};
+
+use cdpr_coordinator::avoidance::{AvoidanceController, from_action, to_action};
+use cdpr_coordinator::detour::Detour;
+use cdpr_coordinator::in_process::run_with;
+use cdpr_policy::PolicyWeights;
+use cdpr_proto::NUM_BASES;
+use cdpr_proto::scenario::Scenario;
+use cdpr_sim::base::clamp_norm;
+use cdpr_sim::oac::{ACTION_DIM, OacState, STATE_DIM};
+use cdpr_sim::run::Summary;
+use glam::DVec2;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::env::{EnvConfig, uniform};
+
+/// A state the policy decided on inside the coordinator, and the teacher's velocities there
+/// (m/s).
+pub type Labelled = ([f32; STATE_DIM], [f32; ACTION_DIM]);
+
+/// The random scenarios of the deployment rollouts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DeployConfig {
+    /// A rollout after every this many imitation updates (0: none).
+    pub every_updates: u64,
+    /// Share of the behaviour-cloning minibatches drawn from the rollouts' states (once
+    /// `min_states` are there).
+    pub bc_share: f64,
+    /// Fewest labelled states before they are drawn from.
+    pub min_states: usize,
+    /// Most labelled states kept (the oldest go first).
+    pub capacity: usize,
+    /// Length of the straight target path, m.
+    pub path_m: f64,
+    /// Speed of the target along it, m/s (the paper's experiments: 0.06).
+    pub speed_mps: f64,
+    /// Where the obstacle stops, along the path from its start, m.
+    pub obstacle_along_m: [f64; 2],
+    /// States are labelled only while the obstacle's surface is this near the MP, m (farther,
+    /// the fusion gives the policy no weight).
+    pub label_within_m: f64,
+}
+
+impl Default for DeployConfig {
+    fn default() -> Self {
+        Self {
+            every_updates: 3_000,
+            bc_share: 0.25,
+            min_states: 2_000,
+            capacity: 200_000,
+            path_m: 3.0,
+            speed_mps: 0.06,
+            obstacle_along_m: [1.0, 2.0],
+            label_within_m: 1.4,
+        }
+    }
+}
+
+/// A scenario like the paper's experiments with the training episodes' obstacles: a straight
+/// path from the origin in a random direction; a cylinder of the training ranges that stops at
+/// most `lateral_offset_m` off the path, half the time moving in from the side first (the
+/// training episodes' start offsets and speeds).
+pub fn random_scenario(cfg: &DeployConfig, env: &EnvConfig, rng: &mut ChaCha8Rng) -> Scenario {
+    let heading = rng.random_range(0.0..std::f64::consts::TAU);
+    let dir = DVec2::from_angle(heading);
+    let side = dir.perp();
+    let end = dir * cfg.path_m;
+    let d_o = uniform(rng, env.obstacle_diameter_m);
+    let h_o = uniform(rng, env.obstacle_height_m);
+    let along = uniform(rng, cfg.obstacle_along_m);
+    let lateral = rng.random_range(-env.lateral_offset_m..=env.lateral_offset_m);
+    let stop = dir * along + side * lateral;
+    let path = if rng.random_bool(env.moving_probability.clamp(0.0, 1.0)) {
+        let offset = uniform(rng, env.moving_start_offset_m);
+        let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        let start = stop + side * (sign * offset);
+        let speed = uniform(rng, env.moving_speed_mps).max(1e-3);
+        // It sets off at a random time, so that it arrives anywhere from well before the
+        // formation to right in front of it.
+        let t0 = rng.random_range(0.0..(along / cfg.speed_mps * 0.8));
+        format!(
+            "{{ t_s = 0.0, xy = [{}, {}] }}, {{ t_s = {t0}, xy = [{}, {}] }}, {{ t_s = {}, xy = [{}, {}] }}",
+            start.x,
+            start.y,
+            start.x,
+            start.y,
+            t0 + offset / speed,
+            stop.x,
+            stop.y
+        )
+    } else {
+        format!("{{ t_s = 0.0, xy = [{}, {}] }}", stop.x, stop.y)
+    };
+    let seed: u32 = rng.random();
+    let text = format!(
+        r#"name = "deploy-rollout"
+duration_s = {duration}
+seed = {seed}
+[initial]
+mp_xy = [0.0, 0.0]
+[trajectory]
+waypoints = [[0.0, 0.0], [{ex}, {ey}]]
+speed_mps = {speed}
+[[obstacles]]
+diameter_m = {d_o}
+height_m = {h_o}
+path = [{path}]
+"#,
+        duration = cfg.path_m / cfg.speed_mps + 15.0,
+        ex = end.x,
+        ey = end.y,
+        speed = cfg.speed_mps,
+    );
+    Scenario::from_toml_str(&text, "<deploy rollout>")
+        .expect("the rollout scenario is built within every limit")
+}
+
+/// The policy being trained as the coordinator's avoidance controller: it decides every
+/// `decision_periods` calls and holds its velocities in between, like `SacController`; at each
+/// decision near the obstacle the teacher's velocities for the same state are recorded.
+struct Labeller {
+    student: PolicyWeights,
+    teacher: Detour,
+    decision_periods: u64,
+    v_max_mps: f64,
+    label_within_m: f64,
+    held: [DVec2; NUM_BASES],
+    calls: u64,
+    out: Arc<Mutex<Vec<Labelled>>>,
+}
+
+impl AvoidanceController for Labeller {
+    fn name(&self) -> &str {
+        "sac"
+    }
+
+    fn targets_beyond_obstacles(&self) -> bool {
+        true
+    }
+
+    fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {
+        if self.calls % self.decision_periods == 0 {
+            let s = state.to_f32();
+            let a = self.student.forward(&s);
+            self.held = if a.iter().all(|v| v.is_finite()) {
+                from_action(&a.map(f64::from)).map(|v| clamp_norm(v, self.v_max_mps))
+            } else {
+                [DVec2::ZERO; NUM_BASES]
+            };
+            let surface = state.obstacle().truncate().length() - 0.5 * state.diameter_m();
+            if surface < self.label_within_m {
+                let label = to_action(&self.teacher.velocities(state)).map(|v| v as f32);
+                if let Ok(mut out) = self.out.lock() {
+                    out.push((s, label));
+                }
+            }
+        }
+        self.calls += 1;
+        self.held
+    }
+}
+
+/// Runs `scenario` with `student` in the coordinator; returns the labelled states and the run's
+/// summary.
+pub fn rollout(
+    scenario: &Scenario,
+    student: PolicyWeights,
+    teacher: Detour,
+    decision_periods: u32,
+    cfg: &DeployConfig,
+) -> Result<(Vec<Labelled>, Summary), cdpr_sim::SimError> {
+    let out = Arc::new(Mutex::new(Vec::new()));
+    let labeller = Labeller {
+        student,
+        teacher,
+        decision_periods: u64::from(decision_periods.max(1)),
+        v_max_mps: scenario.params.robot.v_max_mps,
+        label_within_m: cfg.label_within_m,
+        held: [DVec2::ZERO; NUM_BASES],
+        calls: 0,
+        out: out.clone(),
+    };
+    let run = run_with(scenario, Some(Box::new(labeller)), false, |_| {})?;
+    let labels = std::mem::take(&mut *out.lock().unwrap_or_else(|p| p.into_inner()));
+    Ok((labels, run.summary))
+}
+
+/// One scenario of [`evaluate_in_coordinator`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScenarioOutcome {
+    /// Index of the scenario in the seed's stream.
+    pub index: usize,
+    /// The obstacle's height, m.
+    pub obstacle_height_m: f64,
+    /// When it stops, s (0: it stands from the start).
+    pub obstacle_stops_at_s: f64,
+    /// Control periods with a contact of any kind.
+    pub contact_periods: u64,
+    /// The MP ended within the goal tolerance of the path's end.
+    pub reached_goal: bool,
+    /// The MP's track crossed the obstacle's footprint.
+    pub passed_over: bool,
+    /// Distance of the MP to the path's end at the end, m.
+    pub final_error_m: f64,
+}
+
+impl ScenarioOutcome {
+    /// No contact and the goal reached.
+    pub fn success(&self) -> bool {
+        self.contact_periods == 0 && self.reached_goal
+    }
+}
+
+/// What [`evaluate_in_coordinator`] measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CoordinatorReport {
+    /// Controller name.
+    pub controller: String,
+    /// Scenarios run.
+    pub scenarios: usize,
+    /// Seed of the scenarios.
+    pub seed: u64,
+    /// No contact of any kind and the goal reached.
+    pub success_rate: f64,
+    /// Scenarios with a contact of any kind.
+    pub collision_rate: f64,
+    /// Scenarios whose MP reached the goal.
+    pub reach_rate: f64,
+    /// Scenarios whose MP passed over the obstacle.
+    pub passed_over_rate: f64,
+    /// Wall time, s.
+    pub wall_s: f64,
+}
+
+/// Runs scenarios `0..n` of `seed` ([`random_scenario`]: the paper's experiments with the
+/// training episodes' obstacles) through the full in-process coordinator with the avoidance
+/// controller `make` builds for each (`None`: the TTC alone); `progress(done, n)` after each.
+pub fn evaluate_in_coordinator(
+    name: &str,
+    make: &mut dyn FnMut(&Scenario) -> Option<Box<dyn AvoidanceController>>,
+    cfg: &DeployConfig,
+    env: &EnvConfig,
+    n: usize,
+    seed: u64,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<(CoordinatorReport, Vec<ScenarioOutcome>), cdpr_sim::SimError> {
+    let start = std::time::Instant::now();
+    let mut out = Vec::with_capacity(n);
+    for index in 0..n {
+        let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(crate::env::episode_seed(
+            seed,
+            index as u64,
+        ));
+        let scenario = random_scenario(cfg, env, &mut rng);
+        let run = run_with(&scenario, make(&scenario), false, |_| {})?;
+        let o = &scenario.obstacles[0];
+        out.push(ScenarioOutcome {
+            index,
+            obstacle_height_m: o.height_m,
+            obstacle_stops_at_s: o.path.last().map_or(0.0, |p| p.t_s),
+            contact_periods: run.summary.collisions.values().sum(),
+            reached_goal: run.summary.reached_goal,
+            passed_over: run.summary.mp_passed_over_obstacle,
+            final_error_m: run.summary.final_error_m,
+        });
+        progress(index + 1, n);
+    }
+    let k = n.max(1) as f64;
+    let rate =
+        |f: &dyn Fn(&ScenarioOutcome) -> bool| out.iter().filter(|o| f(o)).count() as f64 / k;
+    let report = CoordinatorReport {
+        controller: name.to_string(),
+        scenarios: n,
+        seed,
+        success_rate: rate(&|o| o.success()),
+        collision_rate: rate(&|o| o.contact_periods > 0),
+        reach_rate: rate(&|o| o.reached_goal),
+        passed_over_rate: rate(&|o| o.passed_over),
+        wall_s: start.elapsed().as_secs_f64(),
+    };
+    Ok((report, out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cdpr_coordinator::detour::DetourConfig;
+    use cdpr_proto::params::Params;
+    use rand::SeedableRng;
+
+    #[test]
+    fn rollouts_label_the_states_near_the_obstacle() {
+        let cfg = DeployConfig {
+            path_m: 1.5,
+            obstacle_along_m: [0.8, 0.9],
+            ..DeployConfig::default()
+        };
+        let env = EnvConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let s = random_scenario(&cfg, &env, &mut rng);
+        assert_eq!(s.obstacles.len(), 1);
+        let params = Params::default();
+        // An untrained student, and the teacher's labels of the states it reaches.
+        let sac = crate::sac::Sac::new(crate::sac::SacConfig::default(), 1);
+        let w = sac.actor.to_weights(&sac.normaliser, 0.2);
+        let teacher = Detour::new(DetourConfig::default(), &params.robot);
+        let (labels, summary) = rollout(&s, w, teacher, 5, &cfg).unwrap();
+        assert!(!labels.is_empty(), "{summary:?}");
+        for (state, label) in &labels {
+            assert!(state.iter().chain(label).all(|v| v.is_finite()));
+            // The teacher keeps every base within the speed limit.
+            for i in 0..NUM_BASES {
+                let v = DVec2::new(label[2 * i].into(), label[2 * i + 1].into());
+                assert!(v.length() <= 0.2 + 1e-6, "{v}");
+            }
+        }
+    }
+}
