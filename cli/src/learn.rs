@@ -132,6 +132,7 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
         Trainer::new(cfg.clone(), params)
     };
     let cfg = trainer.cfg.clone();
+    cfg.deploy.validate()?;
     eprintln!(
         "train: {} stage(s), seed {}, {} envs, batch {}, {} updates per step, budget {:.0} min / {} updates -> {}",
         cfg.stages,
@@ -211,8 +212,13 @@ pub struct EvalArgs {
 /// handling) with `args.controller` as its avoidance controller.
 pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<ScenarioOutcome>)> {
     let mut env_cfg = EnvConfig::default();
+    // The policy's file, read and checked once; each scenario gets a fresh controller from the
+    // same bytes.
+    let mut model_bytes = Vec::new();
     if args.controller == EvalController::Sac {
-        env_cfg = env_config_of(&SacPolicy::load(&args.model)?);
+        model_bytes = std::fs::read(&args.model)
+            .with_context(|| format!("cannot read {}", args.model.display()))?;
+        env_cfg = env_config_of(&SacPolicy::from_bytes(&model_bytes, &args.model)?);
     }
     let name = match args.controller {
         EvalController::Sac => "sac",
@@ -226,11 +232,11 @@ pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<Sc
     let mut make =
         move |s: &cdpr_proto::scenario::Scenario| -> Option<Box<dyn AvoidanceController>> {
             match controller {
-                // The file loaded above; a failure here would be a changed file, and the run then
-                // has the TTC alone (visible as contacts).
-                EvalController::Sac => SacController::load(&model, s.params.robot.v_max_mps)
-                    .ok()
-                    .map(|c| Box::new(c) as Box<dyn AvoidanceController>),
+                EvalController::Sac => {
+                    let p = SacPolicy::from_bytes(&model_bytes, &model)
+                        .expect("the same bytes were loaded and checked above");
+                    Some(Box::new(SacController::new(p, s.params.robot.v_max_mps)))
+                }
                 EvalController::Apf => ControllerKind::Apf.avoidance(s),
                 EvalController::Ttc => None,
                 EvalController::Detour => {

@@ -16,8 +16,9 @@ use cdpr_coordinator::avoidance::{AvoidanceController, from_action, to_action};
 use cdpr_coordinator::detour::Detour;
 use cdpr_coordinator::in_process::run_with;
 use cdpr_policy::PolicyWeights;
-use cdpr_proto::NUM_BASES;
+use cdpr_proto::error::check_positive;
 use cdpr_proto::scenario::Scenario;
+use cdpr_proto::{ConfigError, NUM_BASES};
 use cdpr_sim::base::clamp_norm;
 use cdpr_sim::oac::{ACTION_DIM, OacState, STATE_DIM};
 use cdpr_sim::run::Summary;
@@ -71,11 +72,44 @@ impl Default for DeployConfig {
     }
 }
 
+impl DeployConfig {
+    /// Checks the fields that shape the scenarios; the error names the field (`deploy.*`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_positive("deploy.path_m", self.path_m)?;
+        check_positive("deploy.speed_mps", self.speed_mps)?;
+        check_positive("deploy.label_within_m", self.label_within_m)?;
+        let [a, b] = self.obstacle_along_m;
+        if !(a.is_finite() && b.is_finite() && 0.0 < a && a <= b && b < self.path_m) {
+            return Err(ConfigError::invalid(
+                "deploy.obstacle_along_m",
+                format!("[{a}, {b}]"),
+                "must be an increasing range inside the path",
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.bc_share) {
+            return Err(ConfigError::invalid(
+                "deploy.bc_share",
+                self.bc_share,
+                "must lie in [0, 1]",
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A scenario like the paper's experiments with the training episodes' obstacles: a straight
 /// path from the origin in a random direction; a cylinder of the training ranges that stops at
 /// most `lateral_offset_m` off the path, half the time moving in from the side first (the
 /// training episodes' start offsets and speeds).
-pub fn random_scenario(cfg: &DeployConfig, env: &EnvConfig, rng: &mut ChaCha8Rng) -> Scenario {
+///
+/// A configuration that gives no valid scenario (a speed of zero, say) is an error naming the
+/// field.
+pub fn random_scenario(
+    cfg: &DeployConfig,
+    env: &EnvConfig,
+    rng: &mut ChaCha8Rng,
+) -> Result<Scenario, ConfigError> {
+    cfg.validate()?;
     let heading = rng.random_range(0.0..std::f64::consts::TAU);
     let dir = DVec2::from_angle(heading);
     let side = dir.perp();
@@ -92,7 +126,7 @@ pub fn random_scenario(cfg: &DeployConfig, env: &EnvConfig, rng: &mut ChaCha8Rng
         let speed = uniform(rng, env.moving_speed_mps).max(1e-3);
         // It sets off at a random time, so that it arrives anywhere from well before the
         // formation to right in front of it.
-        let t0 = rng.random_range(0.0..(along / cfg.speed_mps * 0.8));
+        let t0 = rng.random_range(0.0..(0.8 * along / cfg.speed_mps).max(1e-3));
         format!(
             "{{ t_s = 0.0, xy = [{}, {}] }}, {{ t_s = {t0}, xy = [{}, {}] }}, {{ t_s = {}, xy = [{}, {}] }}",
             start.x,
@@ -127,7 +161,17 @@ path = [{path}]
         speed = cfg.speed_mps,
     );
     Scenario::from_toml_str(&text, "<deploy rollout>")
-        .expect("the rollout scenario is built within every limit")
+}
+
+/// Why an evaluation inside the coordinator stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum DeployError {
+    /// The settings give no valid scenario.
+    #[error("rollout scenario: {0}")]
+    Scenario(#[from] ConfigError),
+    /// The simulation failed.
+    #[error("rollout: {0}")]
+    Sim(#[from] cdpr_sim::SimError),
 }
 
 /// The policy being trained as the coordinator's avoidance controller: it decides every
@@ -258,7 +302,7 @@ pub fn evaluate_in_coordinator(
     n: usize,
     seed: u64,
     mut progress: impl FnMut(usize, usize),
-) -> Result<(CoordinatorReport, Vec<ScenarioOutcome>), cdpr_sim::SimError> {
+) -> Result<(CoordinatorReport, Vec<ScenarioOutcome>), DeployError> {
     let start = std::time::Instant::now();
     let mut out = Vec::with_capacity(n);
     for index in 0..n {
@@ -266,7 +310,7 @@ pub fn evaluate_in_coordinator(
             seed,
             index as u64,
         ));
-        let scenario = random_scenario(cfg, env, &mut rng);
+        let scenario = random_scenario(cfg, env, &mut rng)?;
         let run = run_with(&scenario, make(&scenario), false, |_| {})?;
         let o = &scenario.obstacles[0];
         out.push(ScenarioOutcome {
@@ -304,6 +348,17 @@ mod tests {
     use rand::SeedableRng;
 
     #[test]
+    fn settings_that_give_no_scenario_are_an_error() {
+        let cfg = DeployConfig {
+            speed_mps: 0.0,
+            ..DeployConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let e = random_scenario(&cfg, &EnvConfig::default(), &mut rng).unwrap_err();
+        assert!(e.to_string().contains("speed_mps"), "{e}");
+    }
+
+    #[test]
     fn rollouts_label_the_states_near_the_obstacle() {
         let cfg = DeployConfig {
             path_m: 1.5,
@@ -312,7 +367,7 @@ mod tests {
         };
         let env = EnvConfig::default();
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let s = random_scenario(&cfg, &env, &mut rng);
+        let s = random_scenario(&cfg, &env, &mut rng).unwrap();
         assert_eq!(s.obstacles.len(), 1);
         let params = Params::default();
         // An untrained student, and the teacher's labels of the states it reaches.

@@ -616,7 +616,11 @@ impl Trainer {
     /// states go to the deployment buffer. Returns the log line.
     fn deploy_rollout(&mut self) -> Option<String> {
         let teacher = self.teacher.clone()?;
-        let scenario = random_scenario(&self.cfg.deploy, &self.cfg.env, &mut self.deploy_rng);
+        let scenario = match random_scenario(&self.cfg.deploy, &self.cfg.env, &mut self.deploy_rng)
+        {
+            Ok(s) => s,
+            Err(e) => return Some(format!("deploy rollout failed: {e}")),
+        };
         let result = rollout(
             &scenario,
             self.weights(),
