@@ -189,6 +189,18 @@ pub enum EvalController {
     Detour,
 }
 
+impl EvalController {
+    /// The name reports give it.
+    pub fn name(self) -> &'static str {
+        match self {
+            EvalController::Sac => "sac",
+            EvalController::Apf => "apf",
+            EvalController::Ttc => "ttc",
+            EvalController::Detour => "detour",
+        }
+    }
+}
+
 /// Options of `cdpr eval`.
 pub struct EvalArgs {
     /// Controller.
@@ -220,12 +232,7 @@ pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<Sc
             .with_context(|| format!("cannot read {}", args.model.display()))?;
         env_cfg = env_config_of(&SacPolicy::from_bytes(&model_bytes, &args.model)?);
     }
-    let name = match args.controller {
-        EvalController::Sac => "sac",
-        EvalController::Apf => "apf",
-        EvalController::Ttc => "ttc",
-        EvalController::Detour => "detour",
-    };
+    let name = args.controller.name();
     let model = args.model.clone();
     let detour = args.detour.clone();
     let controller = args.controller;

@@ -39,6 +39,49 @@ pub fn from_action(a: &[f64; ACTION_DIM]) -> [DVec2; NUM_BASES] {
     std::array::from_fn(|i| DVec2::new(a[2 * i], a[2 * i + 1]))
 }
 
+/// The velocities of a policy's action vector (m/s), each base's clamped to `v_max_mps`;
+/// `None` when any number is not finite.
+pub fn velocities_of(a: &[f32; ACTION_DIM], v_max_mps: f64) -> Option<[DVec2; NUM_BASES]> {
+    a.iter()
+        .all(|v| v.is_finite())
+        .then(|| from_action(&a.map(f64::from)).map(|v| clamp_norm(v, v_max_mps)))
+}
+
+/// A decision taken every `every` calls and held in between: the learned policy decides at the
+/// rate it was trained at (`cdpr.decision_periods`) while the coordinator asks every period.
+#[derive(Debug, Clone)]
+pub struct HeldDecision {
+    every: u64,
+    calls: u64,
+    held: [DVec2; NUM_BASES],
+}
+
+impl HeldDecision {
+    /// Deciding every `every` calls (at least every call), holding zero velocity until the first.
+    pub fn new(every: u32) -> Self {
+        Self {
+            every: u64::from(every.max(1)),
+            calls: 0,
+            held: [DVec2::ZERO; NUM_BASES],
+        }
+    }
+
+    /// Starts again: the next call decides.
+    pub fn reset(&mut self) {
+        self.calls = 0;
+        self.held = [DVec2::ZERO; NUM_BASES];
+    }
+
+    /// The velocities for this call: `decide()`'s on a decision call, else the held ones.
+    pub fn next(&mut self, decide: impl FnOnce() -> [DVec2; NUM_BASES]) -> [DVec2; NUM_BASES] {
+        if self.calls % self.every == 0 {
+            self.held = decide();
+        }
+        self.calls += 1;
+        self.held
+    }
+}
+
 /// Gains and distances of the potential field.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -289,8 +289,7 @@ impl Detour {
             // the MP slowing down ahead while it is off.
             let lat = (-o).dot(d.perp());
             let to_go = (r_o + c.over_pass_m + 0.05 - past).max(0.0);
-            let aligned = (1.0 - lat.abs() / 0.08).clamp(0.0, 1.0);
-            let forward = aligned;
+            let forward = (1.0 - lat.abs() / 0.08).clamp(0.0, 1.0);
             // Not yet high enough to clear the top: do not come closer.
             let clear = mp_z - self.robot.mp_radius_m >= h + 0.5 * c.over_clearance_m;
             let fwd = if !clear && surface < 0.15 {

@@ -7,9 +7,8 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use cdpr_coordinator::avoidance::{AvoidanceController, from_action};
+use cdpr_coordinator::avoidance::{AvoidanceController, HeldDecision, velocities_of};
 use cdpr_proto::NUM_BASES;
-use cdpr_proto::frames::clamp_norm;
 use cdpr_sim::oac::{ACTION_DIM, OacState, STATE_DIM, STATE_LAYOUT_VERSION};
 use glam::DVec2;
 use tract_onnx::prelude::*;
@@ -250,8 +249,7 @@ fn rows(out: TractResult<TVec<TValue>>) -> Result<Vec<[f32; ACTION_DIM]>, Policy
 pub struct SacController {
     policy: SacPolicy,
     v_max_mps: f64,
-    held: [DVec2; NUM_BASES],
-    calls: u64,
+    hold: HeldDecision,
     failures: u64,
 }
 
@@ -259,10 +257,9 @@ impl SacController {
     /// The controller for `policy` with the base speed limit `v_max_mps`.
     pub fn new(policy: SacPolicy, v_max_mps: f64) -> Self {
         Self {
+            hold: HeldDecision::new(policy.decision_periods()),
             policy,
             v_max_mps,
-            held: [DVec2::ZERO; NUM_BASES],
-            calls: 0,
             failures: 0,
         }
     }
@@ -294,25 +291,25 @@ impl AvoidanceController for SacController {
     }
 
     fn reset(&mut self) {
-        self.held = [DVec2::ZERO; NUM_BASES];
-        self.calls = 0;
+        self.hold.reset();
     }
 
     fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {
-        let k = u64::from(self.policy.decision_periods());
-        if self.calls % k == 0 {
-            self.held = match self.policy.act(&state.to_f32()) {
-                Ok(a) if a.iter().all(|v| v.is_finite()) => {
-                    let a64: [f64; ACTION_DIM] = a.map(f64::from);
-                    from_action(&a64).map(|v| clamp_norm(v, self.v_max_mps))
-                }
-                _ => {
-                    self.failures += 1;
-                    [DVec2::ZERO; NUM_BASES]
-                }
-            };
-        }
-        self.calls += 1;
-        self.held
+        let Self {
+            policy,
+            v_max_mps,
+            hold,
+            failures,
+        } = self;
+        hold.next(|| {
+            let v = policy
+                .act(&state.to_f32())
+                .ok()
+                .and_then(|a| velocities_of(&a, *v_max_mps));
+            v.unwrap_or_else(|| {
+                *failures += 1;
+                [DVec2::ZERO; NUM_BASES]
+            })
+        })
     }
 }

@@ -12,22 +12,21 @@
 
 use std::sync::{Arc, Mutex};
 
-use cdpr_coordinator::avoidance::{AvoidanceController, from_action, to_action};
+use cdpr_coordinator::avoidance::{AvoidanceController, HeldDecision, to_action, velocities_of};
 use cdpr_coordinator::detour::Detour;
 use cdpr_coordinator::in_process::run_with;
 use cdpr_policy::PolicyWeights;
 use cdpr_proto::error::check_positive;
 use cdpr_proto::scenario::Scenario;
 use cdpr_proto::{ConfigError, NUM_BASES};
-use cdpr_sim::base::clamp_norm;
 use cdpr_sim::oac::{ACTION_DIM, OacState, STATE_DIM};
 use cdpr_sim::run::Summary;
 use glam::DVec2;
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::env::{EnvConfig, uniform};
+use crate::env::{EnvConfig, episode_seed, uniform};
 
 /// A state the policy decided on inside the coordinator, and the teacher's velocities there
 /// (m/s).
@@ -180,11 +179,9 @@ pub enum DeployError {
 struct Labeller {
     student: PolicyWeights,
     teacher: Detour,
-    decision_periods: u64,
+    hold: HeldDecision,
     v_max_mps: f64,
     label_within_m: f64,
-    held: [DVec2; NUM_BASES],
-    calls: u64,
     out: Arc<Mutex<Vec<Labelled>>>,
 }
 
@@ -198,24 +195,25 @@ impl AvoidanceController for Labeller {
     }
 
     fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {
-        if self.calls % self.decision_periods == 0 {
+        let Self {
+            student,
+            teacher,
+            hold,
+            v_max_mps,
+            label_within_m,
+            out,
+        } = self;
+        hold.next(|| {
             let s = state.to_f32();
-            let a = self.student.forward(&s);
-            self.held = if a.iter().all(|v| v.is_finite()) {
-                from_action(&a.map(f64::from)).map(|v| clamp_norm(v, self.v_max_mps))
-            } else {
-                [DVec2::ZERO; NUM_BASES]
-            };
             let surface = state.obstacle().truncate().length() - 0.5 * state.diameter_m();
-            if surface < self.label_within_m {
-                let label = to_action(&self.teacher.velocities(state)).map(|v| v as f32);
-                if let Ok(mut out) = self.out.lock() {
+            if surface < *label_within_m {
+                let label = to_action(&teacher.velocities(state)).map(|v| v as f32);
+                if let Ok(mut out) = out.lock() {
                     out.push((s, label));
                 }
             }
-        }
-        self.calls += 1;
-        self.held
+            velocities_of(&student.forward(&s), *v_max_mps).unwrap_or([DVec2::ZERO; NUM_BASES])
+        })
     }
 }
 
@@ -232,11 +230,9 @@ pub fn rollout(
     let labeller = Labeller {
         student,
         teacher,
-        decision_periods: u64::from(decision_periods.max(1)),
+        hold: HeldDecision::new(decision_periods),
         v_max_mps: scenario.params.robot.v_max_mps,
         label_within_m: cfg.label_within_m,
-        held: [DVec2::ZERO; NUM_BASES],
-        calls: 0,
         out: out.clone(),
     };
     let run = run_with(scenario, Some(Box::new(labeller)), false, |_| {})?;
@@ -306,17 +302,14 @@ pub fn evaluate_in_coordinator(
     let start = std::time::Instant::now();
     let mut out = Vec::with_capacity(n);
     for index in 0..n {
-        let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(crate::env::episode_seed(
-            seed,
-            index as u64,
-        ));
+        let mut rng = ChaCha8Rng::seed_from_u64(episode_seed(seed, index as u64));
         let scenario = random_scenario(cfg, env, &mut rng)?;
         let run = run_with(&scenario, make(&scenario), false, |_| {})?;
         let o = &scenario.obstacles[0];
         out.push(ScenarioOutcome {
             index,
             obstacle_height_m: o.height_m,
-            obstacle_stops_at_s: o.path.last().map_or(0.0, |p| p.t_s),
+            obstacle_stops_at_s: o.stops_at_s(),
             contact_periods: run.summary.collisions.values().sum(),
             reached_goal: run.summary.reached_goal,
             passed_over: run.summary.mp_passed_over_obstacle,
@@ -345,7 +338,6 @@ mod tests {
     use super::*;
     use cdpr_coordinator::detour::DetourConfig;
     use cdpr_proto::params::Params;
-    use rand::SeedableRng;
 
     #[test]
     fn settings_that_give_no_scenario_are_an_error() {

@@ -337,7 +337,7 @@ impl Env {
     fn fresh_stats(layout: &EpisodeLayout) -> EpisodeStats {
         EpisodeStats {
             obstacle_height_m: layout.obstacle.height_m,
-            obstacle_stops_at_s: layout.obstacle.path.last().map_or(0.0, |p| p.t_s),
+            obstacle_stops_at_s: layout.obstacle.stops_at_s(),
             ret: 0.0,
             ret_r2: 0.0,
             decisions: 0,

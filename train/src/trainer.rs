@@ -12,13 +12,12 @@ use cdpr_proto::params::Params;
 use cdpr_sim::oac::{ACTION_DIM, RewardStage, STATE_DIM};
 use serde::{Deserialize, Serialize};
 
+use crate::deploy::{DeployConfig, random_scenario, rollout};
 use crate::env::{Env, EnvConfig, EpisodeStats};
 use crate::eval::{BatchPolicy, EvalReport, PolicyController, evaluate};
 use crate::nets::{dense, load_dense};
 use crate::sac::{Replay, Sac, SacConfig, Transition, UpdateStats};
 use cdpr_coordinator::detour::Detour;
-
-use crate::deploy::{DeployConfig, random_scenario, rollout};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -321,6 +320,11 @@ pub struct Trainer {
     deploy_rollouts: u64,
 }
 
+/// A teacher's velocities (m/s) in the policy's [-1, 1] action units.
+fn unit_action(v_mps: [f32; ACTION_DIM], scale_mps: f32) -> [f32; ACTION_DIM] {
+    v_mps.map(|x| (x / scale_mps).clamp(-1.0, 1.0))
+}
+
 /// `a` at `f = 0`, `b` at `f = 1`, linear in between (the run's schedules).
 fn lerp(a: f64, b: f64, f: f64) -> f64 {
     a + f * (b - a)
@@ -555,7 +559,7 @@ impl Trainer {
             Some(t) => t
                 .act_batch(&self.obs)
                 .into_iter()
-                .map(|v| Some(v.map(|x| (x / scale).clamp(-1.0, 1.0))))
+                .map(|v| Some(unit_action(v, scale)))
                 .collect(),
             None => vec![None; self.obs.len()],
         };
@@ -633,10 +637,9 @@ impl Trainer {
             Err(e) => return Some(format!("deploy rollout failed: {e}")),
         };
         let scale = self.params.robot.v_max_mps as f32;
-        for (state, label) in &labels {
-            let x = self.sac.normaliser.apply(state);
-            let s: [f32; STATE_DIM] = std::array::from_fn(|j| x[j]);
-            let l = label.map(|v| (v / scale).clamp(-1.0, 1.0));
+        let states: Vec<[f32; STATE_DIM]> = labels.iter().map(|(s, _)| *s).collect();
+        for (s, (_, label)) in self.sac.normalise(&states).into_iter().zip(&labels) {
+            let l = unit_action(*label, scale);
             self.deploy_replay.push(&Transition {
                 s,
                 a: l,
