@@ -120,6 +120,12 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
         ck.config.max_wall_s = cfg.max_wall_s;
         ck.config.max_updates = cfg.max_updates;
         if args.config.is_some() {
+            if ck.config.detour != cfg.detour {
+                // Another teacher: a new phase, whose policy is the one to export (the
+                // earlier best imitated the old teacher).
+                eprintln!("train: the teacher's settings changed: the best evaluation restarts");
+                ck.best = None;
+            }
             ck.config.detour = cfg.detour.clone();
             ck.config.imitation_updates = cfg.imitation_updates;
             ck.config.imitation_lr = cfg.imitation_lr;

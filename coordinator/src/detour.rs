@@ -20,12 +20,13 @@
 //!    that none exceeds the speed limit (the formation keeps its shape while it slows).
 //!
 //! With `over` (off by default), an obstacle low enough for the MP to clear is passed over
-//! instead: the formation lines up with the obstacle's centre, spreads into a rectangle wide
-//! across the path (lifting the MP), passes with the bases on both sides, and closes again past
-//! it. It solves every static low obstacle of 1000 training episodes (142 of 142, `cdpr eval
-//! --controller detour --detour-config` with `over = true`, seed 77) but only 57 of the 124
-//! moving ones: a low obstacle still moving while the bases straddle it walks into one of them,
-//! and the state (one snapshot) does not say which obstacles move.
+//! instead: the MP waits `over_standoff_m` before it on the line to the target, following it
+//! while it moves, as the formation spreads into a rectangle wide across the path (lifting the
+//! MP); once the MP is high enough it passes with the bases on both sides, and the formation
+//! closes again past it. `cdpr eval --controller detour --episodes 1000` with `over = true`:
+//! 0.993, 0.998 and 0.990 on seeds 77, 5 and 123 (going round every obstacle: 0.995, 0.999 and
+//! 0.993). Passing without the waiting point, low obstacles still moving walked into a
+//! straddling base: 0.93. Policies imitating it learn less well (docs/LEARNING.md).
 
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::params::RobotParams;
@@ -90,6 +91,17 @@ pub struct DetourConfig {
     /// Passing over starts only while the obstacle's surface is at least this far from the MP,
     /// m (see `over_max_offset_m`).
     pub over_commit_m: f64,
+    /// The MP this much above the target's height means a pass over is under way (it goes on
+    /// wherever the obstacle is); going round lifts it by at most about 3 cm, m.
+    pub over_high_m: f64,
+    /// The MP waits this far before the obstacle's surface until the obstacle stands still
+    /// (the front bases then stay clear of one that walks across the path), m.
+    pub over_standoff_m: f64,
+    /// Once lifted, the formation goes on waiting while the MP is at most this far beside the
+    /// line from the obstacle to the target, m.
+    pub over_corridor_m: f64,
+    /// Gain of the MP's pull to its waiting point (and of following it sideways), 1/s.
+    pub over_follow_per_s: f64,
     /// Smallest distance between neighbouring bases, centre to centre, m (the bases' boxes,
     /// 0.30 x 0.20, never touch beyond their diagonal, 0.36).
     pub min_spacing_m: f64,
@@ -115,9 +127,13 @@ impl Default for DetourConfig {
             over_max_radius_m: 0.55,
             over_lift_m: 0.7,
             over_angle_deg: 65.0,
-            over_pass_m: 0.35,
+            over_pass_m: 0.30,
             over_max_offset_m: 0.15,
             over_commit_m: 0.5,
+            over_high_m: 0.04,
+            over_standoff_m: 0.45,
+            over_corridor_m: 0.35,
+            over_follow_per_s: 2.0,
             over_base_clearance_m: 0.26,
         }
     }
@@ -240,11 +256,24 @@ impl Detour {
         c.over && h + self.robot.mp_radius_m + c.over_clearance_m <= top
     }
 
-    /// Passing over a low obstacle: the MP heads over the obstacle's centre while the bases
-    /// spread into a rectangle wide across the path (lifting the MP over the top, the bases
-    /// passing on both sides), goes `over_pass_m` past its far side, waits there while the
-    /// formation closes to the target's height, then goes to the target. `None`: the obstacle
-    /// is too high, or behind and the formation closed.
+    /// Passing over a low obstacle, told apart from the state alone:
+    /// 1. **Wait**: the MP goes to a point `over_standoff_m` before the obstacle's surface, on
+    ///    the line from the obstacle's centre to the target (sideways onto the line first), and
+    ///    follows that point as the obstacle moves (at `over_follow_per_s` x its distance),
+    ///    while the bases spread into a rectangle wide across the path, lifting the MP.
+    /// 2. **Pass**: over the obstacle's centre to `over_pass_m` past its far side, the bases on
+    ///    both sides, following the obstacle sideways. A gate blends waiting into passing: open
+    ///    once the MP is high enough to clear the top, shut 2 cm lower (continuous, so that a
+    ///    policy imitating it has no edge to learn). Past the waiting point the pass goes on
+    ///    (backing off with the bases astride the obstacle is no safer), unless the MP is too
+    ///    low near the obstacle.
+    /// 3. **Close**: past it, the MP holds while the formation closes to the target's height,
+    ///    then goes to the target.
+    ///
+    /// Moving obstacles come in from the side: the standoff keeps the front bases clear of one
+    /// that walks across the path, and the spreading takes long enough for most to stop first.
+    /// `None`: the obstacle is too high, off the MP's line to the target (or too near to spread
+    /// in time: a late one is gone round), or behind and the formation closed.
     fn plan_over(&self, state: &OacState) -> Option<Plan> {
         let c = &self.config;
         let h = state.height_m();
@@ -259,57 +288,88 @@ impl Detour {
         let target_z = mp_z + t3.z;
         let r_nom = self.radius_for(target_z);
         // Along the line from the obstacle to the target (steady while the MP overshoots the
-        // target to close the formation), how far the MP is past the obstacle's centre.
+        // target to close the formation): how far the MP is past the obstacle's centre, and
+        // how far beside that line.
         let d = (t - o).try_normalize()?;
         let past = -o.dot(d);
-        let passed = past >= r_o + c.over_pass_m - 0.05;
-        let high = mp_z > target_z + 0.02;
-        if passed && !high {
-            return None;
-        }
+        let lat = (-o).dot(d.perp());
+        let high = mp_z > target_z + c.over_high_m;
         let surface = o.length() - r_o;
-        // Starting to pass over: an obstacle near the MP's line to the target, still far enough
-        // for the formation to spread before it (a nearer one, just arrived, is gone round).
-        // Once the MP has risen (`high`) the pass goes on.
         let offset = cdpr_sim::geometry::point_segment_distance_2d(o, DVec2::ZERO, t);
-        if !high && past < 0.0 && (offset > c.over_max_offset_m || surface < c.over_commit_m) {
+        // How far the MP's bottom is above the height it needs to clear the top.
+        let clearing = mp_z - self.robot.mp_radius_m - (h + 0.5 * c.over_clearance_m);
+        let wait_at = -(r_o + c.over_standoff_m);
+
+        if past >= r_o + c.over_pass_m - 0.05 {
+            // Past it: hold while the formation closes and the MP sinks (then go round, i.e.
+            // straight to the target).
+            if !high || lat.abs() > 0.1 {
+                return None;
+            }
+            return Some(self.over_slots(d, DVec2::ZERO, r_nom));
+        }
+        // Past the waiting point the pass goes on (the bases straddle the obstacle: backing
+        // off is no safer than going on), following sideways.
+        let committed = past >= wait_at + 0.01 && lat.abs() < 0.06;
+        if !(committed
+            || (offset <= c.over_max_offset_m && surface >= c.over_commit_m)
+            || (high && past < wait_at + 0.03 && lat.abs() < c.over_corridor_m))
+        {
             return None;
         }
         let lift = self
             .radius_for(h + self.robot.mp_radius_m + c.over_clearance_m + 0.02)
             .max((r_o + c.over_base_clearance_m) / c.over_angle_deg.to_radians().sin());
-        let (v_mp, radius, dir) = if passed {
-            // Past it: hold while the formation closes and the MP sinks.
-            (DVec2::ZERO, r_nom, d)
+        let spread = r_nom + (lift.min(c.over_max_radius_m) - r_nom).max(0.0);
+        let open = ((c.over_lift_m - surface) / 0.25).clamp(0.0, 1.0);
+        // The gate from waiting to passing: open once the MP is high enough to clear the top
+        // (shut 2 cm lower). Past the waiting point the pass goes on unless the MP is too low
+        // near the obstacle.
+        let high_enough = (clearing / 0.02).clamp(0.0, 1.0);
+        let gate = if committed && surface >= 0.15 {
+            1.0
         } else {
-            let open = ((c.over_lift_m - surface) / 0.25).clamp(0.0, 1.0);
-            let radius = r_nom + open * (lift.min(c.over_max_radius_m) - r_nom).max(0.0);
-            // Along the line through the obstacle's centre to a point past its far side: the
-            // sideways offset from that line is closed first (the bases pass on both sides),
-            // the MP slowing down ahead while it is off.
-            let lat = (-o).dot(d.perp());
-            let to_go = (r_o + c.over_pass_m + 0.05 - past).max(0.0);
-            let forward = (1.0 - lat.abs() / 0.08).clamp(0.0, 1.0);
-            // Not yet high enough to clear the top: do not come closer.
-            let clear = mp_z - self.robot.mp_radius_m >= h + 0.5 * c.over_clearance_m;
-            let fwd = if !clear && surface < 0.15 {
-                0.0
-            } else {
-                forward * c.cruise_mps.min(c.k_target_per_s * to_go)
-            };
-            let v = d * fwd - d.perp() * (c.k_shape_per_s * lat);
-            (v, radius, d)
+            high_enough
         };
+        let k_lat = if committed {
+            c.k_shape_per_s
+        } else {
+            c.over_follow_per_s
+        };
+        // Waiting: to the waiting point, sideways onto the line first (closer only once on it).
+        let wait = {
+            let along = wait_at - past;
+            let near_line = (1.0 - lat.abs() / 0.1).clamp(0.0, 1.0);
+            c.over_follow_per_s
+                * if along > 0.0 {
+                    along * near_line
+                } else {
+                    along
+                }
+        };
+        // Passing: over the centre to `over_pass_m` past the far side.
+        let to_go = (r_o + c.over_pass_m + 0.05 - past).max(0.0);
+        let pass = c.cruise_mps.min(c.k_target_per_s * to_go).max(0.06);
+        let along = (1.0 - gate) * wait + gate * pass;
+        let v = (d * along - d.perp() * (k_lat * lat)).clamp_length_max(c.cruise_mps);
+        Some(self.over_slots(d, v, r_nom + open * (spread - r_nom)))
+    }
+
+    /// The plan of passing over along `d`: the MP at `v_mp`, the bases on the circle of
+    /// `radius` at `over_angle_deg` either side of `d` and of its opposite (kept at least
+    /// `min_spacing_m` apart).
+    fn over_slots(&self, d: DVec2, v_mp: DVec2, radius: f64) -> Plan {
+        let c = &self.config;
         let phi = c
             .over_angle_deg
             .to_radians()
             .min((0.5 * c.min_spacing_m / radius).clamp(-1.0, 1.0).acos());
-        let th = dir.y.atan2(dir.x);
-        Some(Plan {
+        let th = d.y.atan2(d.x);
+        Plan {
             v_mp,
             radius,
             slots: [th - PI + phi, th - phi, th + phi, th + PI - phi],
-        })
+        }
     }
 
     /// Going round: see the module's description.
@@ -444,5 +504,90 @@ mod tests {
         assert!(((q - c).length() - 0.4).abs() < 1e-9);
         assert!((q - c).dot(d).abs() < 1e-9);
         assert!(len > 2.0 && len < 2.0 + 0.4 * PI);
+    }
+
+    /// The MP at the origin of F_M, the bases (counter-clockwise from the front left) on a
+    /// rectangle wide across +x hanging it at `mp_z`, a low cylinder (d 0.32, h 0.25) at
+    /// (`obstacle_x`, `obstacle_y`), the target past it on the x axis, the previous command
+    /// zero.
+    fn over_state(detour: &Detour, mp_z: f64, obstacle_x: f64, obstacle_y: f64) -> OacState {
+        use cdpr_sim::oac::{IDX_BASES, IDX_DIAMETER, IDX_HEIGHT, IDX_OBSTACLE, IDX_TARGET};
+        let r = detour.radius_for(mp_z);
+        let phi = 65f64.to_radians();
+        let mut s = [0.0; cdpr_sim::oac::STATE_DIM];
+        s[0] = obstacle_x + 0.16 + 0.4;
+        for (i, a) in [phi, PI - phi, PI + phi, -phi].iter().enumerate() {
+            let b = DVec2::from_angle(*a) * r;
+            s[IDX_BASES + 3 * i..IDX_BASES + 3 * i + 3].copy_from_slice(&[b.x, b.y, -mp_z]);
+        }
+        s[IDX_TARGET + 2] = 0.263 - mp_z;
+        s[IDX_OBSTACLE..IDX_OBSTACLE + 3].copy_from_slice(&[obstacle_x, obstacle_y, -mp_z]);
+        s[IDX_DIAMETER] = 0.32;
+        s[IDX_HEIGHT] = 0.25;
+        OacState(s)
+    }
+
+    fn mean(v: &[DVec2; NUM_BASES]) -> DVec2 {
+        v.iter().sum::<DVec2>() / NUM_BASES as f64
+    }
+
+    fn over_on() -> DetourConfig {
+        DetourConfig {
+            over: true,
+            ..DetourConfig::default()
+        }
+    }
+
+    #[test]
+    fn a_low_obstacle_is_passed_over_once_the_mp_is_high_enough() {
+        let c = over_on();
+        let detour = Detour::new(c.clone(), &RobotParams::default());
+        // Lifted, at the waiting point before the surface: pass.
+        let wait_x = 0.16 + c.over_standoff_m;
+        let at_point = over_state(&detour, 0.40, wait_x, 0.0);
+        assert!(detour.passing_over(&at_point));
+        let v = mean(&detour.velocities(&at_point));
+        assert!(v.x > 0.03 && v.y.abs() < 0.01, "at the point: pass ({v})");
+        // Not yet lifted high enough to clear the top: wait there.
+        let low = over_state(&detour, 0.31, wait_x, 0.0);
+        assert!(detour.passing_over(&low));
+        let v = mean(&detour.velocities(&low));
+        assert!(v.x.abs() < 0.01, "MP too low: wait ({v})");
+        // The obstacle 5 cm to the side: onto its line.
+        let beside = over_state(&detour, 0.31, wait_x, 0.05);
+        let v = mean(&detour.velocities(&beside));
+        assert!(v.y > 0.03, "beside: onto the line ({v})");
+        // Past the waiting point the pass goes on...
+        let under_way = over_state(&detour, 0.40, wait_x - 0.1, 0.0);
+        let v = mean(&detour.velocities(&under_way));
+        assert!(v.x > 0.03, "under way: go on ({v})");
+        // ... unless the MP is too low close to the obstacle: back to the waiting point.
+        let too_low = over_state(&detour, 0.31, 0.16 + 0.1, 0.0);
+        assert!(detour.passing_over(&too_low));
+        let v = mean(&detour.velocities(&too_low));
+        assert!(v.x < -0.03, "too low, too close: back off ({v})");
+        // Farther away: to the waiting point.
+        let far = over_state(&detour, 0.28, wait_x + 0.3, 0.0);
+        assert!(detour.passing_over(&far));
+        let v = mean(&detour.velocities(&far));
+        assert!(v.x > 0.03, "far: approach ({v})");
+    }
+
+    #[test]
+    fn a_high_obstacle_or_over_off_is_gone_round() {
+        let robot = RobotParams::default();
+        let detour = Detour::new(over_on(), &robot);
+        let mut high = over_state(&detour, 0.40, 0.16 + 0.45, 0.0);
+        high.0[cdpr_sim::oac::IDX_HEIGHT] = 0.6;
+        assert!(!detour.passing_over(&high));
+        let off = Detour::new(
+            DetourConfig {
+                over: false,
+                ..DetourConfig::default()
+            },
+            &robot,
+        );
+        let low = over_state(&off, 0.40, 0.16 + 0.45, 0.0);
+        assert!(!off.passing_over(&low));
     }
 }

@@ -106,35 +106,36 @@ fn the_closed_loop_is_deterministic() {
     assert_eq!(a.recorder.trace(), b.recorder.trace());
 }
 
-#[test]
-fn the_detour_teacher_goes_around_both_obstacles_of_the_paper() {
-    // The learned policy's teacher, behind the same fusion as any avoidance controller: it
-    // always goes around (over is the APF's and, in the paper, the learned policy's choice).
-    for name in ["low-obstacle", "high-obstacle"] {
-        let s = summary(&shipped(name), ControllerKind::Detour);
-        assert_eq!(s.total_collisions(), 0, "{name}: {s:#?}");
-        assert!(s.reached_goal, "{name}: {s:#?}");
-        assert!(!s.mp_passed_over_obstacle, "{name}: {s:#?}");
-    }
+/// One of the paper's experiments with the detour teacher, its over mode on or off.
+fn with_teacher(name: &str, over: bool) -> Summary {
+    use cdpr_coordinator::detour::{Detour, DetourConfig};
+    let sc = shipped(name);
+    let cfg = DetourConfig {
+        over,
+        ..DetourConfig::default()
+    };
+    let oac = Detour::new(cfg, &sc.params.robot);
+    cdpr_coordinator::in_process::run_with(&sc, Some(Box::new(oac)), false, |_| {})
+        .unwrap()
+        .summary
 }
 
 #[test]
-fn the_teachers_over_mode_passes_over_the_low_obstacle() {
-    // Off in training (it fails on low obstacles that are still moving when the bases straddle
-    // them, docs/LEARNING.md), measured here on the paper's low experiment.
-    use cdpr_coordinator::detour::{Detour, DetourConfig};
-    for (name, over) in [("low-obstacle", true), ("high-obstacle", false)] {
-        let sc = shipped(name);
-        let cfg = DetourConfig {
-            over: true,
-            ..DetourConfig::default()
-        };
-        let oac = Detour::new(cfg, &sc.params.robot);
-        let s = cdpr_coordinator::in_process::run_with(&sc, Some(Box::new(oac)), false, |_| {})
-            .unwrap()
-            .summary;
-        assert_eq!(s.total_collisions(), 0, "{name}: {s:#?}");
-        assert!(s.reached_goal, "{name}: {s:#?}");
-        assert_eq!(s.mp_passed_over_obstacle, over, "{name}: {s:#?}");
+fn the_detour_teacher_passes_over_the_low_obstacle_only_in_its_over_mode() {
+    // The learned policy's teacher, behind the same fusion as any avoidance controller. With
+    // `over`, over the low obstacle once it has stopped (docs/LEARNING.md) and round the high
+    // one; without (the default, which the committed policy imitates), round both.
+    for over in [true, false] {
+        for name in ["low-obstacle", "high-obstacle"] {
+            let s = with_teacher(name, over);
+            assert_eq!(s.total_collisions(), 0, "{name}, over {over}: {s:#?}");
+            assert!(s.reached_goal, "{name}, over {over}: {s:#?}");
+            let expected = over && name == "low-obstacle";
+            assert_eq!(s.mp_passed_over_obstacle, expected, "{name}: {s:#?}");
+        }
     }
+    // `cdpr run --controller detour` runs the default settings.
+    let default = cdpr_coordinator::detour::DetourConfig::default().over;
+    let s = summary(&shipped("low-obstacle"), ControllerKind::Detour);
+    assert_eq!(s, with_teacher("low-obstacle", default));
 }
