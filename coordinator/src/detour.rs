@@ -91,11 +91,12 @@ pub struct DetourConfig {
     /// Passing over starts only while the obstacle's surface is at least this far from the MP,
     /// m (see `over_max_offset_m`).
     pub over_commit_m: f64,
-    /// The MP this much above the target's height means a pass over is under way (it goes on
-    /// wherever the obstacle is); going round lifts it by at most about 3 cm, m.
+    /// The MP this much above the target's height means the formation has spread for a pass
+    /// (it goes on waiting within `over_corridor_m` of the obstacle's line); going round lifts
+    /// it by at most about 3 cm, m.
     pub over_high_m: f64,
-    /// The MP waits this far before the obstacle's surface until the obstacle stands still
-    /// (the front bases then stay clear of one that walks across the path), m.
+    /// The MP waits this far before the obstacle's surface until it is high enough to pass
+    /// (the front bases stay clear of an obstacle still walking across the path), m.
     pub over_standoff_m: f64,
     /// Once lifted, the formation goes on waiting while the MP is at most this far beside the
     /// line from the obstacle to the target, m.
@@ -515,7 +516,7 @@ mod tests {
         let r = detour.radius_for(mp_z);
         let phi = 65f64.to_radians();
         let mut s = [0.0; cdpr_sim::oac::STATE_DIM];
-        s[0] = obstacle_x + 0.16 + 0.4;
+        s[IDX_TARGET] = obstacle_x + 0.16 + 0.4;
         for (i, a) in [phi, PI - phi, PI + phi, -phi].iter().enumerate() {
             let b = DVec2::from_angle(*a) * r;
             s[IDX_BASES + 3 * i..IDX_BASES + 3 * i + 3].copy_from_slice(&[b.x, b.y, -mp_z]);
