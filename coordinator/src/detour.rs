@@ -103,6 +103,18 @@ pub struct DetourConfig {
     pub over_corridor_m: f64,
     /// Gain of the MP's pull to its waiting point (and of following it sideways), 1/s.
     pub over_follow_per_s: f64,
+    /// The highest obstacle passed over, m (besides the cables' reach at `over_max_radius_m`):
+    /// with a wide reach and a lower limit the pass has height to spare.
+    pub over_max_height_m: f64,
+    /// Height the spread aims for above the least the MP needs to clear the top, m (within
+    /// `over_max_radius_m`): slack for a policy imitating the teacher, whose spread is a few
+    /// centimetres off.
+    pub over_lift_margin_m: f64,
+    /// The formation counts as spreading for a pass when its previous command moved the bases
+    /// apart at least this fast on average (radially, relative to their mean), m/s; 0: off.
+    /// Like the side of a detour, read from the previous action in the state: a policy that
+    /// has begun to spread gets the labels of waiting, not of going round.
+    pub over_spread_commit_mps: f64,
     /// Smallest distance between neighbouring bases, centre to centre, m (the bases' boxes,
     /// 0.30 x 0.20, never touch beyond their diagonal, 0.36).
     pub min_spacing_m: f64,
@@ -135,6 +147,9 @@ impl Default for DetourConfig {
             over_standoff_m: 0.45,
             over_corridor_m: 0.35,
             over_follow_per_s: 2.0,
+            over_max_height_m: 1.0,
+            over_lift_margin_m: 0.0,
+            over_spread_commit_mps: 0.0,
             over_base_clearance_m: 0.26,
         }
     }
@@ -209,6 +224,19 @@ fn mp_height(state: &OacState) -> f64 {
     -(0..NUM_BASES).map(|i| state.base(i).z).sum::<f64>() / NUM_BASES as f64
 }
 
+/// How fast the previous command moved the bases apart: the mean over the bases of their
+/// velocity relative to the mean, along the direction from the MP to the base, m/s.
+fn spreading_mps(state: &OacState) -> f64 {
+    let mean = (0..NUM_BASES).map(|i| state.prev_action(i)).sum::<DVec2>() / NUM_BASES as f64;
+    (0..NUM_BASES)
+        .map(|i| {
+            let out = state.base(i).truncate().normalize_or_zero();
+            (state.prev_action(i) - mean).dot(out)
+        })
+        .sum::<f64>()
+        / NUM_BASES as f64
+}
+
 /// Angle wrapped into (-pi, pi].
 fn wrap(a: f64) -> f64 {
     let mut a = a.rem_euclid(TAU);
@@ -254,7 +282,7 @@ impl Detour {
             - (self.robot.cable_length_m.powi(2) - c.over_max_radius_m.powi(2))
                 .max(0.0)
                 .sqrt();
-        c.over && h + self.robot.mp_radius_m + c.over_clearance_m <= top
+        c.over && h <= c.over_max_height_m && h + self.robot.mp_radius_m + c.over_clearance_m <= top
     }
 
     /// Passing over a low obstacle, told apart from the state alone:
@@ -312,14 +340,18 @@ impl Detour {
         // Past the waiting point the pass goes on (the bases straddle the obstacle: backing
         // off is no safer than going on), following sideways.
         let committed = past >= wait_at + 0.01 && lat.abs() < 0.06;
+        let spreading =
+            c.over_spread_commit_mps > 0.0 && spreading_mps(state) > c.over_spread_commit_mps;
         if !(committed
             || (offset <= c.over_max_offset_m && surface >= c.over_commit_m)
-            || (high && past < wait_at + 0.03 && lat.abs() < c.over_corridor_m))
+            || ((high || spreading) && past < wait_at + 0.03 && lat.abs() < c.over_corridor_m))
         {
             return None;
         }
         let lift = self
-            .radius_for(h + self.robot.mp_radius_m + c.over_clearance_m + 0.02)
+            .radius_for(
+                h + self.robot.mp_radius_m + c.over_clearance_m + 0.02 + c.over_lift_margin_m,
+            )
             .max((r_o + c.over_base_clearance_m) / c.over_angle_deg.to_radians().sin());
         let spread = r_nom + (lift.min(c.over_max_radius_m) - r_nom).max(0.0);
         let open = ((c.over_lift_m - surface) / 0.25).clamp(0.0, 1.0);
@@ -590,5 +622,57 @@ mod tests {
         );
         let low = over_state(&off, 0.40, 0.16 + 0.45, 0.0);
         assert!(!off.passing_over(&low));
+    }
+
+    #[test]
+    fn a_spreading_formation_keeps_waiting_and_the_over_limits_hold() {
+        use cdpr_sim::oac::{IDX_HEIGHT, IDX_PREV_ACTION};
+        let c = DetourConfig {
+            over_spread_commit_mps: 0.03,
+            over_max_radius_m: 0.60,
+            over_max_height_m: 0.30,
+            ..over_on()
+        };
+        let detour = Detour::new(c.clone(), &RobotParams::default());
+        // Not lifted yet, the surface nearer than `over_commit_m`, before the waiting point:
+        // a formation standing still goes round...
+        let x = 0.16 + 0.47;
+        let mut s = over_state(&detour, 0.28, x, 0.0);
+        assert!(!detour.passing_over(&s));
+        // ... one whose previous command spread it goes on waiting to pass.
+        for i in 0..NUM_BASES {
+            let out = s.base(i).truncate().normalize() * 0.05;
+            s.0[IDX_PREV_ACTION + 2 * i] = out.x;
+            s.0[IDX_PREV_ACTION + 2 * i + 1] = out.y;
+        }
+        assert!((spreading_mps(&s) - 0.05).abs() < 1e-9);
+        assert!(detour.passing_over(&s));
+        // Off when the setting is 0.
+        let off = Detour::new(
+            DetourConfig {
+                over_spread_commit_mps: 0.0,
+                ..c.clone()
+            },
+            &RobotParams::default(),
+        );
+        assert!(!off.passing_over(&s));
+        // Above `over_max_height_m` it is gone round, though the cables could reach over.
+        let mut taller = s;
+        taller.0[IDX_HEIGHT] = 0.32;
+        assert!(!detour.passing_over(&taller));
+        // The lift margin spreads the formation wider.
+        let approaching = over_state(&detour, 0.28, 0.16 + 0.51, 0.0);
+        let margin = Detour::new(
+            DetourConfig {
+                over_lift_margin_m: 0.06,
+                ..c
+            },
+            &RobotParams::default(),
+        );
+        let (r0, r1) = (
+            detour.plan_over(&approaching).unwrap().radius,
+            margin.plan_over(&approaching).unwrap().radius,
+        );
+        assert!(r1 > r0 + 0.02 && r1 <= 0.60 + 1e-9, "{r0} {r1}");
     }
 }

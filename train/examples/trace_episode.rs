@@ -1,5 +1,8 @@
 //! Prints one evaluation episode of the detour teacher, decision by decision, to see how it
-//! fails: `cargo run --release -p cdpr-train --example trace_episode -- SEED INDEX [DETOUR.toml]`.
+//! fails: `cargo run --release -p cdpr-train --example trace_episode -- SEED INDEX [DETOUR.toml]
+//! [MODEL.onnx]`. With a model, the policy drives and each line also gives how far its
+//! velocities are from the teacher's label of the same state (`err`, m/s, the largest of the
+//! four bases) and the formation's mean radius.
 
 use cdpr_coordinator::avoidance::to_action;
 use cdpr_coordinator::detour::{Detour, DetourConfig};
@@ -14,6 +17,12 @@ fn main() -> anyhow::Result<()> {
     let cfg: DetourConfig = match args.get(3) {
         Some(p) => toml::from_str(&std::fs::read_to_string(p)?)?,
         None => DetourConfig::default(),
+    };
+    let mut student = match args.get(4) {
+        Some(p) => Some(cdpr_policy::runtime::SacPolicy::load(
+            std::path::Path::new(p),
+        )?),
+        None => None,
     };
     let params = Params::default();
     let det = Detour::new(cfg, &params.robot);
@@ -34,9 +43,25 @@ fn main() -> anyhow::Result<()> {
         } else {
             "round"
         };
-        let a = to_action(&v).map(|x| x as f32);
+        let label = to_action(&v).map(|x| x as f32);
+        let (a, err) = match student.as_mut() {
+            Some(p) => {
+                let a = p.act(&o)?;
+                let err = (0..4)
+                    .map(|i| (a[2 * i] - label[2 * i]).hypot(a[2 * i + 1] - label[2 * i + 1]))
+                    .fold(0.0f32, f32::max);
+                (a, err)
+            }
+            None => (label, 0.0),
+        };
         let w = env.world();
         let mp = w.platform().p;
+        let radius = w
+            .bases()
+            .iter()
+            .map(|b| (b.p.truncate() - mp.truncate()).length())
+            .sum::<f64>()
+            / 4.0;
         let o = env.obstacle();
         let gaps: Vec<String> = w
             .bases()
@@ -50,7 +75,7 @@ fn main() -> anyhow::Result<()> {
             .collect();
         let res = env.step(&a);
         println!(
-            "{mode} mp ({:.2} {:.2} {:.2}) obst ({:.2} {:.2}) base-surface {:?} contact {:?} v0 ({:.2} {:.2})",
+            "{mode} mp ({:.2} {:.2} {:.3}) radius {radius:.3} err {err:.3} obst ({:.2} {:.2}) base-surface {:?} contact {:?} v0 ({:.2} {:.2})",
             mp.x,
             mp.y,
             mp.z,

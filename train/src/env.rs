@@ -190,6 +190,10 @@ pub struct EpisodeStats {
     /// When it stops, s (0: it stands from the start).
     #[serde(default)]
     pub obstacle_stops_at_s: f64,
+    /// Whether the MP's horizontal track crossed the obstacle's footprint (it passed over it),
+    /// as `mp_passed_over_obstacle` of a run.
+    #[serde(default)]
+    pub passed_over: bool,
 }
 
 impl EpisodeStats {
@@ -338,6 +342,7 @@ impl Env {
         EpisodeStats {
             obstacle_height_m: layout.obstacle.height_m,
             obstacle_stops_at_s: layout.obstacle.stops_at_s(),
+            passed_over: false,
             ret: 0.0,
             ret_r2: 0.0,
             decisions: 0,
@@ -469,6 +474,9 @@ impl Env {
             }
             let d = self.target_distance_m();
             self.stats.min_target_distance_m = self.stats.min_target_distance_m.min(d);
+            let o = self.obstacle();
+            self.stats.passed_over |=
+                (o.p.truncate() - self.world.platform().p.truncate()).length() < o.radius_m();
             if d < self.cfg.reach_tolerance_m {
                 outcome = Outcome::Reached;
             } else if self.overstretched() {

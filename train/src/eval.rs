@@ -149,6 +149,51 @@ pub fn detour_controller(
     }
 }
 
+/// One decision of the teacher along its own episode: the observation it saw, its velocities
+/// (m/s) and whether it was passing over.
+#[derive(Debug, Clone, Copy)]
+pub struct TeacherStep {
+    /// The noisy observation, as every controller sees it.
+    pub obs: [f32; STATE_DIM],
+    /// The teacher's velocities, m/s.
+    pub label: [f32; ACTION_DIM],
+    /// Whether the teacher was passing over the obstacle (else going round).
+    pub passing_over: bool,
+}
+
+/// The decisions of `teacher` driving episodes `0..n` of `seed` on `cfg`, each calling
+/// `each(k, step)` (for diagnostics: how far a policy is from its teacher, cloning datasets).
+pub fn teacher_episodes(
+    teacher: &Detour,
+    cfg: &EnvConfig,
+    params: &Params,
+    seed: u64,
+    n: u64,
+    mut each: impl FnMut(u64, &TeacherStep),
+) {
+    for k in 0..n {
+        let mut env = Env::new(
+            cfg.clone(),
+            params.clone(),
+            RewardStage::Two,
+            episode_seed(seed, k),
+        );
+        loop {
+            let obs = env.observe();
+            let state = OacState(std::array::from_fn(|j| f64::from(obs[j])));
+            let step = TeacherStep {
+                obs,
+                label: to_action(&teacher.velocities(&state)).map(|x| x as f32),
+                passing_over: teacher.passing_over(&state),
+            };
+            each(k, &step);
+            if env.step(&step.label).outcome.done() {
+                break;
+            }
+        }
+    }
+}
+
 /// The tracking controller alone, steering the MP straight at the target.
 pub struct TtcController {
     params: Params,
@@ -213,6 +258,9 @@ pub struct EvalReport {
     pub mean_return: f64,
     /// Episodes ended by overstretched cables.
     pub overstretch_rate: f64,
+    /// Episodes in which the MP passed over the obstacle (its track crossed the footprint).
+    #[serde(default)]
+    pub passed_over_rate: f64,
     /// Episodes with a contact of each kind (mp_obstacle, mb_obstacle, mb_mb, mp_mb,
     /// cable_obstacle).
     pub collision_rate_by_kind: [f64; 5],
@@ -302,6 +350,7 @@ fn summarise(
         reach_rate: rate(&|e| e.reached()),
         mean_return: eps.iter().map(|e| e.ret_r2).sum::<f64>() / n,
         overstretch_rate: rate(&|e| e.outcome == Outcome::Overstretched),
+        passed_over_rate: rate(&|e| e.passed_over),
         collision_rate_by_kind: std::array::from_fn(|k| {
             rate(&|e| e.contact_periods_by_kind[k] > 0)
         }),

@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use cdpr_policy::{Dense, PolicyWeights};
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::{ACTION_DIM, RewardStage, STATE_DIM};
+use cdpr_sim::oac::{ACTION_DIM, OacState, RewardStage, STATE_DIM};
 use serde::{Deserialize, Serialize};
 
 use crate::deploy::{DeployConfig, random_scenario, rollout};
@@ -99,6 +99,10 @@ pub struct TrainConfig {
     pub imitation_updates_per_step: usize,
     /// Adam learning rate of the imitation updates.
     pub imitation_lr: f64,
+    /// Weight of a label in the behaviour-cloning loss where the teacher passes over the
+    /// obstacle, against 1 for the others: passing over is a tenth of the teacher's states and
+    /// needs the formation spread to a few centimetres.
+    pub over_label_weight: f64,
     /// Weight of the behaviour-cloning term at the start.
     pub bc_weight: f64,
     /// Its weight after `teacher_decay_updates` (linear in between).
@@ -143,6 +147,7 @@ impl Default for TrainConfig {
             imitation_updates: 200_000,
             imitation_updates_per_step: 4,
             imitation_lr: 1e-3,
+            over_label_weight: 1.0,
             bc_weight: 10.0,
             bc_weight_final: 2.0,
             env: EnvConfig::default(),
@@ -528,6 +533,20 @@ impl Trainer {
         )
     }
 
+    /// The weight of the teacher's label of observation `o` in the behaviour-cloning loss
+    /// (`over_label_weight` where the teacher passes over, else 1).
+    pub fn label_weight(&self, o: &[f32; STATE_DIM]) -> f32 {
+        let over = self.cfg.over_label_weight != 1.0
+            && self.teacher.as_ref().is_some_and(|t| {
+                t.passing_over(&OacState(std::array::from_fn(|j| f64::from(o[j]))))
+            });
+        if over {
+            self.cfg.over_label_weight as f32
+        } else {
+            1.0
+        }
+    }
+
     /// The behaviour-cloning weight now.
     pub fn bc_weight_now(&self) -> f64 {
         if self.teacher.is_none() {
@@ -563,6 +582,15 @@ impl Trainer {
                 .collect(),
             None => vec![None; self.obs.len()],
         };
+        let label_w: Vec<f32> = self
+            .obs
+            .iter()
+            .zip(&labels)
+            .map(|(o, l)| match l {
+                Some(_) => self.label_weight(o),
+                None => 0.0,
+            })
+            .collect();
         for (k, a) in actions.iter_mut().enumerate() {
             if let (true, Some(l)) = (self.teacher_drives[k], labels[k]) {
                 *a = l;
@@ -591,7 +619,7 @@ impl Trainer {
                 s2: std::array::from_fn(|j| s2n[j]),
                 done: if r.outcome.terminal() { 1.0 } else { 0.0 },
                 teacher: labels[k].unwrap_or([0.0; ACTION_DIM]),
-                teacher_w: if labels[k].is_some() { 1.0 } else { 0.0 },
+                teacher_w: label_w[k],
             });
             self.transitions += 1;
             if r.outcome.done() {
@@ -638,7 +666,7 @@ impl Trainer {
         };
         let scale = self.params.robot.v_max_mps as f32;
         let states: Vec<[f32; STATE_DIM]> = labels.iter().map(|(s, _)| *s).collect();
-        for (s, (_, label)) in self.sac.normalise(&states).into_iter().zip(&labels) {
+        for (s, (raw, label)) in self.sac.normalise(&states).into_iter().zip(&labels) {
             let l = unit_action(*label, scale);
             self.deploy_replay.push(&Transition {
                 s,
@@ -647,7 +675,7 @@ impl Trainer {
                 s2: s,
                 done: 1.0,
                 teacher: l,
-                teacher_w: 1.0,
+                teacher_w: self.label_weight(raw),
             });
         }
         self.deploy_rollouts += 1;

@@ -8,6 +8,7 @@ use cdpr_sim::oac::{ACTION_DIM, OacState, RewardStage};
 use cdpr_train::env::{Env, EnvConfig};
 use cdpr_train::eval::{detour_controller, evaluate};
 use cdpr_train::sac::{Replay, Sac, SacConfig, Transition};
+use cdpr_train::trainer::{TrainConfig, Trainer};
 
 #[test]
 fn the_teacher_solves_the_training_episodes() {
@@ -19,6 +20,73 @@ fn the_teacher_solves_the_training_episodes() {
     // (`cdpr eval --controller detour --episodes 1000 --seed S`).
     assert!(r.success_rate >= 0.95, "{r:#?}");
     assert_eq!(r.overstretch_rate, 0.0, "{r:#?}");
+}
+
+#[test]
+fn the_over_teacher_passes_over_only_low_obstacles() {
+    let params = Params::default();
+    let cfg = EnvConfig::default();
+    let over = DetourConfig {
+        over: true,
+        over_max_height_m: 0.34,
+        ..DetourConfig::default()
+    };
+    let mut ctrl = detour_controller(&params, over, cfg.decision_periods);
+    let (r, eps) = evaluate(&mut ctrl, &cfg, &params, 60, 424_242, 60, |_, _| {});
+    // `cdpr eval --controller detour --detour-config config/detour-over.toml --episodes 1000`
+    // passes over in 12% of the episodes (heights 0.20-1.00 m).
+    assert!(r.passed_over_rate > 0.0, "{r:#?}");
+    assert!(r.success_rate >= 0.9, "{r:#?}");
+    for e in eps.iter().filter(|e| e.passed_over) {
+        assert!(e.obstacle_height_m <= 0.34, "{e:?}");
+    }
+    let mut round = detour_controller(&params, DetourConfig::default(), cfg.decision_periods);
+    let (r, _) = evaluate(&mut round, &cfg, &params, 60, 424_242, 60, |_, _| {});
+    assert_eq!(r.passed_over_rate, 0.0, "{r:#?}");
+}
+
+#[test]
+fn the_labels_of_passing_over_weigh_more_in_the_imitation() {
+    let params = Params::default();
+    let over = DetourConfig {
+        over: true,
+        ..DetourConfig::default()
+    };
+    let trainer = Trainer::new(
+        TrainConfig {
+            envs: 1,
+            over_label_weight: 4.0,
+            detour: over.clone(),
+            sac: SacConfig {
+                replay_capacity: 1000,
+                ..SacConfig::default()
+            },
+            ..TrainConfig::default()
+        },
+        params.clone(),
+    );
+    let det = Detour::new(over, &params.robot);
+    // The teacher's own episodes: weight 4 exactly where it passes over.
+    let mut seen = [false; 2];
+    for seed in 0..40 {
+        let mut env = Env::new(EnvConfig::default(), params.clone(), RewardStage::Two, seed);
+        loop {
+            let o = env.observe();
+            let state = OacState(std::array::from_fn(|k| f64::from(o[k])));
+            let over = det.passing_over(&state);
+            let expected = if over { 4.0 } else { 1.0 };
+            assert_eq!(trainer.label_weight(&o), expected);
+            seen[usize::from(over)] = true;
+            let v = to_action(&det.velocities(&state)).map(|x| x as f32);
+            if env.step(&v).outcome.done() {
+                break;
+            }
+        }
+        if seen == [true; 2] {
+            break;
+        }
+    }
+    assert_eq!(seen, [true; 2], "states of both kinds");
 }
 
 #[test]
