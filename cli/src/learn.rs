@@ -119,19 +119,11 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
         // phase).
         ck.config.max_wall_s = cfg.max_wall_s;
         ck.config.max_updates = cfg.max_updates;
-        if args.config.is_some() {
-            if ck.config.detour != cfg.detour {
-                // Another teacher: a new phase, whose policy is the one to export (the
-                // earlier best imitated the old teacher).
-                eprintln!("train: the teacher's settings changed: the best evaluation restarts");
-                ck.best = None;
-            }
-            ck.config.detour = cfg.detour.clone();
-            ck.config.imitation_updates = cfg.imitation_updates;
-            ck.config.imitation_lr = cfg.imitation_lr;
-            ck.config.bc_weight = cfg.bc_weight;
-            ck.config.bc_weight_final = cfg.bc_weight_final;
-            ck.config.deploy = cfg.deploy.clone();
+        if args.config.is_some() && ck.config.take_phase(&cfg) {
+            // Another teacher: a new phase, whose policy is the one to export (the earlier
+            // best imitated the old teacher).
+            eprintln!("train: the teacher's settings changed: the best evaluation restarts");
+            ck.best = None;
         }
         Trainer::resume(&ck, params).map_err(|e| anyhow::anyhow!("resume: {e}"))?
     } else {

@@ -20,6 +20,7 @@ use crate::sac::{Replay, Sac, SacConfig, Transition, UpdateStats};
 use cdpr_coordinator::detour::Detour;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 
 /// Everything a training run is made of. Serialised into the checkpoint, the model's JSON and
 /// the ONNX metadata.
@@ -99,6 +100,10 @@ pub struct TrainConfig {
     pub imitation_updates_per_step: usize,
     /// Adam learning rate of the imitation updates.
     pub imitation_lr: f64,
+    /// Standard deviation of the Gaussian noise added to each velocity component the teacher
+    /// applies when it drives an episode, m/s (its labels stay clean): the demonstrations then
+    /// show how the teacher recovers from small errors (DART, Laskey et al. 2017). 0: none.
+    pub teacher_noise_mps: f64,
     /// Weight of a label in the behaviour-cloning loss where the teacher passes over the
     /// obstacle, against 1 for the others: passing over is a tenth of the teacher's states and
     /// needs the formation spread to a few centimetres.
@@ -148,12 +153,32 @@ impl Default for TrainConfig {
             imitation_updates_per_step: 4,
             imitation_lr: 1e-3,
             over_label_weight: 1.0,
+            teacher_noise_mps: 0.0,
             bc_weight: 10.0,
             bc_weight_final: 2.0,
             env: EnvConfig::default(),
             sac: SacConfig::default(),
             deploy: DeployConfig::default(),
         }
+    }
+}
+
+impl TrainConfig {
+    /// A resumed run's next phase: takes the teacher and the imitation's and behaviour
+    /// cloning's settings from `next` (what a `--config` file sets when it resumes a
+    /// checkpoint), keeping the rest (networks, environments, seed) as trained. Returns whether
+    /// the teacher changed (its best evaluation then imitated another teacher).
+    pub fn take_phase(&mut self, next: &TrainConfig) -> bool {
+        let changed = self.detour != next.detour;
+        self.detour = next.detour.clone();
+        self.imitation_updates = next.imitation_updates;
+        self.imitation_lr = next.imitation_lr;
+        self.over_label_weight = next.over_label_weight;
+        self.teacher_noise_mps = next.teacher_noise_mps;
+        self.bc_weight = next.bc_weight;
+        self.bc_weight_final = next.bc_weight_final;
+        self.deploy = next.deploy.clone();
+        changed
     }
 }
 
@@ -591,9 +616,16 @@ impl Trainer {
                 None => 0.0,
             })
             .collect();
+        let noise = (self.cfg.teacher_noise_mps / f64::from(scale)) as f32;
         for (k, a) in actions.iter_mut().enumerate() {
             if let (true, Some(l)) = (self.teacher_drives[k], labels[k]) {
                 *a = l;
+                if noise > 0.0 {
+                    for x in a.iter_mut() {
+                        let e: f32 = self.rng.sample(StandardNormal);
+                        *x = (*x + noise * e).clamp(-1.0, 1.0);
+                    }
+                }
             }
         }
         let share = self.teacher_share_now();

@@ -105,6 +105,61 @@ fn the_same_seed_trains_the_same_network() {
 }
 
 #[test]
+fn noise_on_the_teachers_velocities_is_seeded_and_changes_the_run() {
+    let mut cfg = tiny(1);
+    cfg.max_updates = 10;
+    cfg.eval_every_updates = 1000;
+    let run = |noise: f64| {
+        let mut t = Trainer::new(
+            TrainConfig {
+                teacher_noise_mps: noise,
+                ..cfg.clone()
+            },
+            Params::default(),
+        );
+        t.run(|_| {}, |_, _| {});
+        t.weights()
+    };
+    let (a, b, clean) = (run(0.04), run(0.04), run(0.0));
+    assert!(a == b, "two runs of one seed differ");
+    assert!(a != clean, "the noise changed nothing");
+}
+
+#[test]
+fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
+    let mut trained = tiny(2);
+    let next = TrainConfig {
+        seed: trained.seed + 1,
+        envs: trained.envs + 1,
+        imitation_updates: 99,
+        imitation_lr: 1e-5,
+        over_label_weight: 4.0,
+        teacher_noise_mps: 0.04,
+        bc_weight: 3.0,
+        ..trained.clone()
+    };
+    assert!(!trained.take_phase(&next), "the same teacher");
+    assert_eq!(
+        (
+            trained.imitation_updates,
+            trained.imitation_lr,
+            trained.bc_weight
+        ),
+        (99, 1e-5, 3.0)
+    );
+    assert_eq!(
+        (trained.over_label_weight, trained.teacher_noise_mps),
+        (4.0, 0.04)
+    );
+    // What was trained with stays.
+    assert_eq!((trained.seed, trained.envs), (tiny(2).seed, tiny(2).envs));
+    let mut other = next.clone();
+    other.detour.over = !other.detour.over;
+    assert!(trained.take_phase(&other), "another teacher");
+    assert_eq!(trained.detour, other.detour);
+}
+
+#[test]
 fn a_checkpoint_of_another_architecture_is_refused() {
     let t = Trainer::new(tiny(2), Params::default());
     let mut ck = t.checkpoint(0.0);
