@@ -130,7 +130,7 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
         Trainer::new(cfg.clone(), params)
     };
     let cfg = trainer.cfg.clone();
-    cfg.deploy.validate()?;
+    cfg.validate()?;
     eprintln!(
         "train: {} stage(s), seed {}, {} envs, batch {}, {} updates per step, budget {:.0} min / {} updates -> {}",
         cfg.stages,

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use cdpr_policy::{Dense, PolicyWeights};
+use cdpr_proto::error::{check_non_negative, check_positive};
 use cdpr_proto::params::Params;
 use cdpr_sim::oac::{ACTION_DIM, OacState, RewardStage, STATE_DIM};
 use serde::{Deserialize, Serialize};
@@ -164,6 +165,14 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// Refuses settings that would make the imitation meaningless (a negative or non-finite
+    /// label weight or teacher noise) and an invalid rollout configuration, naming the field.
+    pub fn validate(&self) -> Result<(), cdpr_proto::ConfigError> {
+        check_positive("over_label_weight", self.over_label_weight)?;
+        check_non_negative("teacher_noise_mps", self.teacher_noise_mps)?;
+        self.deploy.validate()
+    }
+
     /// A resumed run's next phase: takes the teacher and the imitation's and behaviour
     /// cloning's settings from `next` (what a `--config` file sets when it resumes a
     /// checkpoint), keeping the rest (networks, environments, seed) as trained. Returns whether

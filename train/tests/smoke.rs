@@ -160,6 +160,23 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
 }
 
 #[test]
+fn a_negative_label_weight_or_teacher_noise_is_refused() {
+    assert!(tiny(2).validate().is_ok());
+    let weight = TrainConfig {
+        over_label_weight: -1.0,
+        ..tiny(2)
+    };
+    let err = weight.validate().unwrap_err();
+    assert_eq!(err.field(), Some("over_label_weight"), "{err}");
+    let noise = TrainConfig {
+        teacher_noise_mps: f64::NAN,
+        ..tiny(2)
+    };
+    let err = noise.validate().unwrap_err();
+    assert_eq!(err.field(), Some("teacher_noise_mps"), "{err}");
+}
+
+#[test]
 fn a_checkpoint_of_another_architecture_is_refused() {
     let t = Trainer::new(tiny(2), Params::default());
     let mut ck = t.checkpoint(0.0);
