@@ -35,13 +35,7 @@ fn main() -> anyhow::Result<()> {
                 return;
             }
         };
-        // Mean over the eight velocity components.
-        let e = a
-            .iter()
-            .zip(&step.label)
-            .map(|(x, y)| (x - y).powi(2))
-            .sum::<f32>()
-            / 8.0;
+        let e = step.sq_error(&a);
         let m = if step.passing_over {
             0
         } else if step.obs[IDX_HEIGHT] < LOW_M {

@@ -66,13 +66,7 @@ fn main() -> anyhow::Result<()> {
             // Going round, passing over: (sum of squared errors, states).
             let mut acc = [(0.0f64, 0usize); 2];
             for t in &test {
-                let a = w.forward(&t.obs);
-                let e = a
-                    .iter()
-                    .zip(&t.label)
-                    .map(|(x, y)| (x - y).powi(2))
-                    .sum::<f32>()
-                    / 8.0;
+                let e = t.sq_error(&w.forward(&t.obs));
                 let m = usize::from(t.passing_over);
                 acc[m].0 += f64::from(e);
                 acc[m].1 += 1;

@@ -161,6 +161,19 @@ pub struct TeacherStep {
     pub passing_over: bool,
 }
 
+impl TeacherStep {
+    /// The mean over the eight components of the squared difference between `action` (m/s)
+    /// and the teacher's label, (m/s)^2.
+    pub fn sq_error(&self, action: &[f32; ACTION_DIM]) -> f32 {
+        action
+            .iter()
+            .zip(&self.label)
+            .map(|(a, l)| (a - l).powi(2))
+            .sum::<f32>()
+            / ACTION_DIM as f32
+    }
+}
+
 /// The decisions of `teacher` driving episodes `0..n` of `seed` on `cfg`, each calling
 /// `each(k, step)` (for diagnostics: how far a policy is from its teacher, cloning datasets).
 pub fn teacher_episodes(
