@@ -133,10 +133,7 @@ impl Recorder {
         for b in world.bases() {
             self.max_speed = self.max_speed.max(b.v.length());
         }
-        self.passed_over |= world
-            .obstacles()
-            .iter()
-            .any(|o| (o.p.truncate() - mp.truncate()).length() < o.radius_m());
+        self.passed_over |= world.mp_over_an_obstacle();
         self.slack_periods += report.slack.iter().any(|s| *s) as u64;
         let anchors = world.anchors();
         let l = world.params().robot.cable_length_m;

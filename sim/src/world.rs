@@ -220,6 +220,16 @@ impl World {
     pub fn obstacles(&self) -> &[ObstacleState] {
         &self.obstacle_states
     }
+
+    /// Whether the MP is above an obstacle's footprint now (its horizontal position inside
+    /// the cylinder's disk): what `mp_passed_over_obstacle` of a run and the training
+    /// episodes' `passed_over` record.
+    pub fn mp_over_an_obstacle(&self) -> bool {
+        let mp = self.platform().p.truncate();
+        self.obstacles()
+            .iter()
+            .any(|o| (o.p.truncate() - mp).length() < o.radius_m())
+    }
 }
 
 #[cfg(test)]

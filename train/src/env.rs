@@ -474,9 +474,7 @@ impl Env {
             }
             let d = self.target_distance_m();
             self.stats.min_target_distance_m = self.stats.min_target_distance_m.min(d);
-            let o = self.obstacle();
-            self.stats.passed_over |=
-                (o.p.truncate() - self.world.platform().p.truncate()).length() < o.radius_m();
+            self.stats.passed_over |= self.world.mp_over_an_obstacle();
             if d < self.cfg.reach_tolerance_m {
                 outcome = Outcome::Reached;
             } else if self.overstretched() {
