@@ -17,7 +17,14 @@
 //!    bases keep their counter-clockwise order; the slot of each is the cyclic assignment that
 //!    moves them least.
 //! 3. Base velocity = MP velocity + `k_shape` x (slot - base), all four scaled down together so
-//!    that none exceeds the speed limit (the formation keeps its shape while it slows).
+//!    that none exceeds the speed limit (the formation keeps its shape while it slows). With
+//!    `drive_on_circle` the pull to the slot is polar about the MP (radially to the circle, along
+//!    it to the slot's angle), so that a turning formation does not shrink; with
+//!    `rotation_commit_mps` a formation already turning keeps turning that way where two
+//!    assignments of bases to slots nearly tie (read from the previous action, as the side of
+//!    the detour is). Both make the teacher easier to imitate: a policy trained on them fails
+//!    in 20 of 1000 episodes where the same training on the plain teacher fails in 32
+//!    (docs/LEARNING.md, session 9).
 //!
 //! With `over` (off by default), an obstacle low enough for the MP to clear is passed over
 //! instead: the MP waits `over_standoff_m` before it on the line to the target, following it
@@ -115,6 +122,25 @@ pub struct DetourConfig {
     /// Like the side of a detour, read from the previous action in the state: a policy that
     /// has begun to spread gets the labels of waiting, not of going round.
     pub over_spread_commit_mps: f64,
+    /// Above this mean tangential speed of the previous command (the formation turning about
+    /// the MP, m/s) the bases keep turning that way to their slots, wherever the turn of at
+    /// most `rotation_commit_deg` allows; 0: off. The slots are the cyclic assignment that moves
+    /// the bases least, and where two assignments tie (a square turned 45 degrees from its
+    /// slots, as at many resets) the plain choice flips between turning one way and the other
+    /// from one decision to the next: a policy imitating it averages the two, the formation
+    /// shrinks instead of turning, and neighbouring bases touch. Like the side of a detour, the
+    /// turn is read from the previous action in the state. Runs before session 9 (0: off) are
+    /// in docs/training-runs.
+    pub rotation_commit_mps: f64,
+    /// The largest mean turn to the slots that a committed formation takes, degrees (the plain
+    /// choice needs at most 45 for a square).
+    pub rotation_commit_deg: f64,
+    /// Each base goes to its slot in polar coordinates about the MP (radially to the circle,
+    /// along it to the slot's angle) instead of straight: a straight line to a slot far round
+    /// the circle cuts inside it, shrinking the formation as it turns (by 8% of its radius for
+    /// 45 degrees: neighbours of a square 0.40 m apart come within 0.37 m, and the bases'
+    /// boxes can touch at 0.36). Off before session 9.
+    pub drive_on_circle: bool,
     /// Smallest distance between neighbouring bases, centre to centre, m (the bases' boxes,
     /// 0.30 x 0.20, never touch beyond their diagonal, 0.36).
     pub min_spacing_m: f64,
@@ -150,6 +176,9 @@ impl Default for DetourConfig {
             over_max_height_m: 1.0,
             over_lift_margin_m: 0.0,
             over_spread_commit_mps: 0.0,
+            rotation_commit_mps: 0.02,
+            rotation_commit_deg: 60.0,
+            drive_on_circle: true,
             over_base_clearance_m: 0.26,
         }
     }
@@ -232,6 +261,20 @@ fn spreading_mps(state: &OacState) -> f64 {
         .map(|i| {
             let out = state.base(i).truncate().normalize_or_zero();
             (state.prev_action(i) - mean).dot(out)
+        })
+        .sum::<f64>()
+        / NUM_BASES as f64
+}
+
+/// How fast the previous command turned the formation about the MP: the mean over the bases
+/// of their velocity relative to the mean, across the direction from the MP to the base
+/// (counter-clockwise positive), m/s.
+fn turning_mps(state: &OacState) -> f64 {
+    let mean = (0..NUM_BASES).map(|i| state.prev_action(i)).sum::<DVec2>() / NUM_BASES as f64;
+    (0..NUM_BASES)
+        .map(|i| {
+            let out = state.base(i).truncate().normalize_or_zero();
+            (state.prev_action(i) - mean).dot(out.perp())
         })
         .sum::<f64>()
         / NUM_BASES as f64
@@ -477,15 +520,41 @@ impl Detour {
                 .map(|i| wrap(slots[(i + shift) % NUM_BASES] - angles[i]).powi(2))
                 .sum()
         };
-        let shift = (0..NUM_BASES)
-            .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
+        // The mean turn of an assignment, rad (counter-clockwise positive).
+        let turn = |shift: usize| -> f64 {
+            (0..NUM_BASES)
+                .map(|i| wrap(slots[(i + shift) % NUM_BASES] - angles[i]))
+                .sum::<f64>()
+                / NUM_BASES as f64
+        };
+        let least = |shifts: &mut dyn Iterator<Item = usize>| {
+            shifts.min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
+        };
+        let turning = turning_mps(state);
+        let committed = (c.rotation_commit_mps > 0.0 && turning.abs() > c.rotation_commit_mps)
+            .then(|| {
+                least(&mut (0..NUM_BASES).filter(|&k| {
+                    let t = turn(k);
+                    t * turning > 0.0 && t.abs() <= c.rotation_commit_deg.to_radians()
+                }))
+            })
+            .flatten();
+        let shift = committed
+            .or_else(|| least(&mut (0..NUM_BASES)))
             .unwrap_or(0);
 
         // 3. Velocities, scaled together.
         let mut v: [DVec2; NUM_BASES] = std::array::from_fn(|i| {
-            let a = angles[i] + wrap(slots[(i + shift) % NUM_BASES] - angles[i]);
-            let slot = DVec2::from_angle(a) * radius;
-            v_mp + (slot - bases[i]) * c.k_shape_per_s
+            let turn = wrap(slots[(i + shift) % NUM_BASES] - angles[i]);
+            if c.drive_on_circle {
+                // Radially to the circle, along it to the slot.
+                let out = DVec2::from_angle(angles[i]);
+                let r = bases[i].length();
+                v_mp + (out * (radius - r) + out.perp() * (radius * turn)) * c.k_shape_per_s
+            } else {
+                let slot = DVec2::from_angle(angles[i] + turn) * radius;
+                v_mp + (slot - bases[i]) * c.k_shape_per_s
+            }
         });
         let fastest = v.iter().map(|x| x.length()).fold(0.0, f64::max);
         if fastest > v_max {
@@ -558,6 +627,114 @@ mod tests {
         s[IDX_DIAMETER] = 0.32;
         s[IDX_HEIGHT] = 0.25;
         OacState(s)
+    }
+
+    /// A square of bases about the MP turned 45 degrees from the slots of a far obstacle's
+    /// square (two assignments tie), the previous command turning the formation at `turning`
+    /// m/s (counter-clockwise positive).
+    fn tied_square(turning: f64) -> OacState {
+        use cdpr_sim::oac::{IDX_BASES, IDX_DIAMETER, IDX_HEIGHT, IDX_OBSTACLE, IDX_PREV_ACTION};
+        let mut s = [0.0; cdpr_sim::oac::STATE_DIM];
+        // The obstacle far ahead on +x (surface beyond `gap_far_m`: a plain square, slots at
+        // 45 + k 90 degrees); the bases at 0, 90, 180, 270 degrees.
+        s[IDX_OBSTACLE] = 2.0;
+        s[IDX_OBSTACLE + 2] = -0.26;
+        s[IDX_DIAMETER] = 0.3;
+        s[IDX_HEIGHT] = 0.8;
+        s[0] = 1.0;
+        for i in 0..NUM_BASES {
+            let a = DVec2::from_angle(0.5 * PI * i as f64);
+            let b = a * 0.29;
+            s[IDX_BASES + 3 * i..IDX_BASES + 3 * i + 3].copy_from_slice(&[b.x, b.y, -0.26]);
+            let v = a.perp() * turning;
+            s[IDX_PREV_ACTION + 2 * i..IDX_PREV_ACTION + 2 * i + 2].copy_from_slice(&[v.x, v.y]);
+        }
+        OacState(s)
+    }
+
+    /// The mean tangential speed of a command about the MP (counter-clockwise positive).
+    fn turn_of(state: &OacState, v: &[DVec2; NUM_BASES]) -> f64 {
+        let m = mean(v);
+        (0..NUM_BASES)
+            .map(|i| (v[i] - m).dot(state.base(i).truncate().normalize().perp()))
+            .sum::<f64>()
+            / NUM_BASES as f64
+    }
+
+    #[test]
+    fn a_formation_already_turning_keeps_turning_that_way_where_two_assignments_tie() {
+        let robot = RobotParams::default();
+        let committed = Detour::new(DetourConfig::default(), &robot);
+        assert!(committed.config.rotation_commit_mps > 0.0, "on by default");
+        for turning in [0.05, -0.05] {
+            let s = tied_square(turning);
+            let t = turn_of(&s, &committed.velocities(&s));
+            assert!(
+                t * turning > 0.0 && t.abs() > 0.03,
+                "turning {turning}: {t}"
+            );
+        }
+        // Below the threshold, and with the commitment off, the plain choice: the same turn
+        // whatever the previous command.
+        let still = turn_of(&tied_square(0.0), &committed.velocities(&tied_square(0.0)));
+        assert!(still.abs() > 0.03, "a tie still turns one way: {still}");
+        let slow = turn_of(
+            &tied_square(0.01),
+            &committed.velocities(&tied_square(0.01)),
+        );
+        assert!((slow - still).abs() < 1e-9, "{slow} vs {still}");
+        let plain = Detour::new(
+            DetourConfig {
+                rotation_commit_mps: 0.0,
+                ..DetourConfig::default()
+            },
+            &robot,
+        );
+        for turning in [0.05, -0.05] {
+            let s = tied_square(turning);
+            let t = turn_of(&s, &plain.velocities(&s));
+            assert!((t - still).abs() < 1e-9, "off: {t} vs {still}");
+        }
+    }
+
+    #[test]
+    fn driving_on_the_circle_turns_the_formation_without_shrinking_it() {
+        let robot = RobotParams::default();
+        let straight = Detour::new(
+            DetourConfig {
+                drive_on_circle: false,
+                ..DetourConfig::default()
+            },
+            &robot,
+        );
+        let on_circle = Detour::new(DetourConfig::default(), &robot);
+        assert!(on_circle.config.drive_on_circle, "on by default");
+        // The bases on the circle that hangs the MP at its height, 45 degrees from their slots.
+        let mut s = tied_square(0.0);
+        let r = straight.radius_for(0.26);
+        for i in 0..NUM_BASES {
+            let b = DVec2::from_angle(0.5 * PI * i as f64) * r;
+            s.0[cdpr_sim::oac::IDX_BASES + 3 * i] = b.x;
+            s.0[cdpr_sim::oac::IDX_BASES + 3 * i + 1] = b.y;
+        }
+        // Radial speed of each base relative to the formation's mean, m/s (outwards positive).
+        let radial = |v: [DVec2; NUM_BASES]| -> Vec<f64> {
+            let m = mean(&v);
+            (0..NUM_BASES)
+                .map(|i| (v[i] - m).dot(s.base(i).truncate().normalize()))
+                .collect()
+        };
+        let cut = radial(straight.velocities(&s));
+        let kept = radial(on_circle.velocities(&s));
+        assert!(
+            cut.iter().all(|x| *x < -0.02),
+            "a straight line cuts inside: {cut:?}"
+        );
+        assert!(
+            kept.iter().all(|x| x.abs() < 0.005),
+            "on the circle: {kept:?}"
+        );
+        assert!(turn_of(&s, &on_circle.velocities(&s)).abs() > 0.05);
     }
 
     fn mean(v: &[DVec2; NUM_BASES]) -> DVec2 {

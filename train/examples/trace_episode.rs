@@ -2,7 +2,8 @@
 //! fails: `cargo run --release -p cdpr-train --example trace_episode -- SEED INDEX [DETOUR.toml]
 //! [MODEL.onnx]`. With a model, the policy drives and each line also gives how far its
 //! velocities are from the teacher's label of the same state (`err`, m/s, the largest of the
-//! four bases) and the formation's mean radius.
+//! four bases) and the formation's mean radius. With `TRACE_FULL=1` in the environment each
+//! decision also prints the observed state, the teacher's label and the action applied, in m/s.
 
 use cdpr_coordinator::avoidance::to_action;
 use cdpr_coordinator::detour::{Detour, DetourConfig};
@@ -36,6 +37,7 @@ fn main() -> anyhow::Result<()> {
     loop {
         // The noisy observation, as the evaluation's controllers see it.
         let o = env.observe();
+        let obs = o;
         let state = OacState(std::array::from_fn(|k| f64::from(o[k])));
         let v = det.velocities(&state);
         let mode = if det.passing_over(&state) {
@@ -73,6 +75,20 @@ fn main() -> anyhow::Result<()> {
                 )
             })
             .collect();
+        if std::env::var("TRACE_FULL").is_ok() {
+            println!(
+                "  state {:?}",
+                obs.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>()
+            );
+            println!(
+                "  label {:?}",
+                label.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>()
+            );
+            println!(
+                "  act   {:?}",
+                a.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>()
+            );
+        }
         let res = env.step(&a);
         println!(
             "{mode} mp ({:.2} {:.2} {:.3}) radius {radius:.3} err {err:.3} obst ({:.2} {:.2}) base-surface {:?} contact {:?} v0 ({:.2} {:.2})",

@@ -403,6 +403,11 @@ impl Env {
         self.layout.target
     }
 
+    /// Decisions taken in this episode so far.
+    pub fn decisions(&self) -> u32 {
+        self.decisions
+    }
+
     /// The statistics of the episode so far.
     pub fn stats(&self) -> &EpisodeStats {
         &self.stats

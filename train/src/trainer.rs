@@ -109,6 +109,18 @@ pub struct TrainConfig {
     /// obstacle, against 1 for the others: passing over is a tenth of the teacher's states and
     /// needs the formation spread to a few centimetres.
     pub over_label_weight: f64,
+    /// Weight of a label in the behaviour-cloning loss in an episode's first
+    /// `start_label_decisions` decisions, against 1 for the others (multiplying
+    /// `over_label_weight`): from a random pose with no previous command the teacher's first
+    /// velocities differ most from one episode to the next (a square turned some way, an
+    /// obstacle close), and those states are a few in a hundred of an episode's.
+    pub start_label_weight: f64,
+    /// How many of an episode's first decisions `start_label_weight` weighs.
+    pub start_label_decisions: u32,
+    /// Export the run's last policy (evaluated once more at the end if need be) instead of
+    /// its best evaluation's: the 200-episode evaluation cannot rank policies a few episodes
+    /// in a thousand apart, and a run that anneals the learning rate ends with its best.
+    pub export_last: bool,
     /// Weight of the behaviour-cloning term at the start.
     pub bc_weight: f64,
     /// Its weight after `teacher_decay_updates` (linear in between).
@@ -154,6 +166,9 @@ impl Default for TrainConfig {
             imitation_updates_per_step: 4,
             imitation_lr: 1e-3,
             over_label_weight: 1.0,
+            start_label_weight: 1.0,
+            start_label_decisions: 10,
+            export_last: false,
             teacher_noise_mps: 0.0,
             bc_weight: 10.0,
             bc_weight_final: 2.0,
@@ -169,6 +184,7 @@ impl TrainConfig {
     /// label weight or teacher noise) and an invalid rollout configuration, naming the field.
     pub fn validate(&self) -> Result<(), cdpr_proto::ConfigError> {
         check_positive("over_label_weight", self.over_label_weight)?;
+        check_positive("start_label_weight", self.start_label_weight)?;
         check_non_negative("teacher_noise_mps", self.teacher_noise_mps)?;
         self.deploy.validate()
     }
@@ -183,6 +199,9 @@ impl TrainConfig {
         self.imitation_updates = next.imitation_updates;
         self.imitation_lr = next.imitation_lr;
         self.over_label_weight = next.over_label_weight;
+        self.start_label_weight = next.start_label_weight;
+        self.start_label_decisions = next.start_label_decisions;
+        self.export_last = next.export_last;
         self.teacher_noise_mps = next.teacher_noise_mps;
         self.bc_weight = next.bc_weight;
         self.bc_weight_final = next.bc_weight_final;
@@ -277,7 +296,7 @@ pub struct TrainSummary {
     pub wall_s: f64,
     /// Update at which stage 2 began.
     pub stage2_from_update: Option<u64>,
-    /// The exported policy's evaluation (the best one seen).
+    /// The exported policy's evaluation (the best one seen; with `export_last` the last).
     pub best_eval: Option<EvalPoint>,
     /// Median time of one SAC update over the run, ms.
     pub update_ms_median: Option<f64>,
@@ -567,9 +586,19 @@ impl Trainer {
         )
     }
 
-    /// The weight of the teacher's label of observation `o` in the behaviour-cloning loss
-    /// (`over_label_weight` where the teacher passes over, else 1).
-    pub fn label_weight(&self, o: &[f32; STATE_DIM]) -> f32 {
+    /// The weight of the teacher's label of observation `o` in the behaviour-cloning loss:
+    /// `over_label_weight` where the teacher passes over (else 1), times `start_label_weight`
+    /// where `decision` (of a training episode; `None`: a rollout in the coordinator) is one of
+    /// the first `start_label_decisions`.
+    pub fn label_weight(&self, o: &[f32; STATE_DIM], decision: Option<u32>) -> f32 {
+        let start = match decision {
+            Some(k) if k < self.cfg.start_label_decisions => self.cfg.start_label_weight as f32,
+            _ => 1.0,
+        };
+        start * self.over_weight(o)
+    }
+
+    fn over_weight(&self, o: &[f32; STATE_DIM]) -> f32 {
         let over = self.cfg.over_label_weight != 1.0
             && self.teacher.as_ref().is_some_and(|t| {
                 t.passing_over(&OacState(std::array::from_fn(|j| f64::from(o[j]))))
@@ -620,8 +649,9 @@ impl Trainer {
             .obs
             .iter()
             .zip(&labels)
-            .map(|(o, l)| match l {
-                Some(_) => self.label_weight(o),
+            .zip(&self.envs)
+            .map(|((o, l), env)| match l {
+                Some(_) => self.label_weight(o, Some(env.decisions())),
                 None => 0.0,
             })
             .collect();
@@ -716,7 +746,7 @@ impl Trainer {
                 s2: s,
                 done: 1.0,
                 teacher: l,
-                teacher_w: self.label_weight(raw),
+                teacher_w: self.label_weight(raw, None),
             });
         }
         self.deploy_rollouts += 1;
@@ -892,7 +922,34 @@ impl Trainer {
         }
         let w = wall(&start, self.wall_before_s);
         self.curve.push(self.window_point(w));
-        save(&self.checkpoint(w), None);
+        let mut last = None;
+        if self.cfg.export_last {
+            if self
+                .evals
+                .last()
+                .is_none_or(|e| e.updates != self.total_updates())
+            {
+                let report = self.evaluate();
+                log(&format!(
+                    "eval @ {} updates (the last): success {:.3} reach {:.3} collision {:.3}",
+                    self.total_updates(),
+                    report.success_rate,
+                    report.reach_rate,
+                    report.collision_rate
+                ));
+                self.evals.push(EvalPoint {
+                    episode: self.episodes,
+                    updates: self.total_updates(),
+                    wall_s: w,
+                    report,
+                });
+            }
+            let success = self.evals.last().map_or(0.0, |e| e.report.success_rate);
+            self.best = Some((success, self.total_updates()));
+            self.best_weights = Some(self.weights());
+            last = self.best_weights.clone();
+        }
+        save(&self.checkpoint(w), last.as_ref());
         let mut ms = self.update_ms.clone();
         ms.sort_by(f32::total_cmp);
         let best_eval = self

@@ -93,6 +93,41 @@ fn a_short_two_stage_run_imitates_trains_switches_and_resumes() {
 }
 
 #[test]
+fn with_export_last_the_run_exports_and_records_its_last_policy() {
+    // Imitation alone (no rollouts), evaluated at 20 updates, ending at 30: the end evaluates
+    // once more and hands its last policy to the saver.
+    let cfg = TrainConfig {
+        max_updates: 30,
+        imitation_updates: 30,
+        eval_every_updates: 20,
+        export_last: true,
+        deploy: DeployConfig {
+            every_updates: 0,
+            ..DeployConfig::default()
+        },
+        ..tiny(2)
+    };
+    let mut t = Trainer::new(cfg, Params::default());
+    let mut exported = Vec::new();
+    let summary = t.run(
+        |_| {},
+        |_, best| {
+            if let Some(w) = best {
+                exported.push(w.clone());
+            }
+        },
+    );
+    let evals: Vec<u64> = summary.evals.iter().map(|e| e.updates).collect();
+    assert_eq!(evals, [20, 30]);
+    assert_eq!(summary.best_eval.map(|e| e.updates), Some(30));
+    assert!(
+        exported.last() == Some(&t.weights()),
+        "the last policy is exported"
+    );
+    assert!(t.best_weights() == t.weights());
+}
+
+#[test]
 fn the_same_seed_trains_the_same_network() {
     let mut cfg = tiny(1);
     cfg.max_updates = 10;
@@ -134,6 +169,9 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         imitation_updates: 99,
         imitation_lr: 1e-5,
         over_label_weight: 4.0,
+        start_label_weight: 2.0,
+        start_label_decisions: 7,
+        export_last: true,
         teacher_noise_mps: 0.04,
         bc_weight: 3.0,
         ..trained.clone()
@@ -151,6 +189,11 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         (trained.over_label_weight, trained.teacher_noise_mps),
         (4.0, 0.04)
     );
+    assert_eq!(
+        (trained.start_label_weight, trained.start_label_decisions),
+        (2.0, 7)
+    );
+    assert!(trained.export_last);
     // What was trained with stays.
     assert_eq!((trained.seed, trained.envs), (tiny(2).seed, tiny(2).envs));
     let mut other = next.clone();
@@ -168,6 +211,12 @@ fn a_negative_label_weight_or_teacher_noise_is_refused() {
     };
     let err = weight.validate().unwrap_err();
     assert_eq!(err.field(), Some("over_label_weight"), "{err}");
+    let start = TrainConfig {
+        start_label_weight: 0.0,
+        ..tiny(2)
+    };
+    let err = start.validate().unwrap_err();
+    assert_eq!(err.field(), Some("start_label_weight"), "{err}");
     let noise = TrainConfig {
         teacher_noise_mps: f64::NAN,
         ..tiny(2)

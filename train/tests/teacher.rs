@@ -45,8 +45,10 @@ fn the_over_teacher_passes_over_only_low_obstacles() {
     assert_eq!(r.passed_over_rate, 0.0, "{r:#?}");
 }
 
-#[test]
-fn the_labels_of_passing_over_weigh_more_in_the_imitation() {
+/// A one-environment trainer whose teacher passes over, with passing-over labels weighted 4
+/// and `start` (weight, decisions) for the labels of an episode's first decisions; the teacher
+/// alone, to compare with.
+fn weighted_trainer(start: (f64, u32)) -> (Trainer, Detour) {
     let params = Params::default();
     let over = DetourConfig {
         over: true,
@@ -56,6 +58,8 @@ fn the_labels_of_passing_over_weigh_more_in_the_imitation() {
         TrainConfig {
             envs: 1,
             over_label_weight: 4.0,
+            start_label_weight: start.0,
+            start_label_decisions: start.1,
             detour: over.clone(),
             sac: SacConfig {
                 replay_capacity: 1000,
@@ -65,7 +69,13 @@ fn the_labels_of_passing_over_weigh_more_in_the_imitation() {
         },
         params.clone(),
     );
-    let det = Detour::new(over, &params.robot);
+    (trainer, Detour::new(over, &params.robot))
+}
+
+#[test]
+fn the_labels_of_passing_over_weigh_more_in_the_imitation() {
+    let params = Params::default();
+    let (trainer, det) = weighted_trainer((1.0, 0));
     // The teacher's own episodes: weight 4 exactly where it passes over.
     let mut seen = [false; 2];
     for seed in 0..40 {
@@ -75,7 +85,7 @@ fn the_labels_of_passing_over_weigh_more_in_the_imitation() {
             let state = OacState(std::array::from_fn(|k| f64::from(o[k])));
             let over = det.passing_over(&state);
             let expected = if over { 4.0 } else { 1.0 };
-            assert_eq!(trainer.label_weight(&o), expected);
+            assert_eq!(trainer.label_weight(&o, None), expected);
             seen[usize::from(over)] = true;
             let v = to_action(&det.velocities(&state)).map(|x| x as f32);
             if env.step(&v).outcome.done() {
@@ -87,6 +97,25 @@ fn the_labels_of_passing_over_weigh_more_in_the_imitation() {
         }
     }
     assert_eq!(seen, [true; 2], "states of both kinds");
+}
+
+#[test]
+fn the_labels_of_an_episodes_first_decisions_weigh_more_in_the_imitation() {
+    let params = Params::default();
+    let (trainer, det) = weighted_trainer((3.0, 5));
+    let mut env = Env::new(EnvConfig::default(), params.clone(), RewardStage::Two, 3);
+    for k in 0..8 {
+        let o = env.observe();
+        let state = OacState(std::array::from_fn(|j| f64::from(o[j])));
+        let over = if det.passing_over(&state) { 4.0 } else { 1.0 };
+        let start = if k < 5 { 3.0 } else { 1.0 };
+        assert_eq!(env.decisions(), k);
+        assert_eq!(trainer.label_weight(&o, Some(k)), start * over);
+        // A rollout in the coordinator has no episode start.
+        assert_eq!(trainer.label_weight(&o, None), over);
+        let v = to_action(&det.velocities(&state)).map(|x| x as f32);
+        env.step(&v);
+    }
 }
 
 #[test]
