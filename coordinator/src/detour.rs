@@ -253,31 +253,24 @@ fn mp_height(state: &OacState) -> f64 {
     -(0..NUM_BASES).map(|i| state.base(i).z).sum::<f64>() / NUM_BASES as f64
 }
 
-/// How fast the previous command moved the bases apart: the mean over the bases of their
-/// velocity relative to the mean, along the direction from the MP to the base, m/s.
-fn spreading_mps(state: &OacState) -> f64 {
+/// How the previous command moved the formation about the MP: the mean over the bases of their
+/// velocity relative to the mean, along the direction from the MP to the base (spreading,
+/// outwards positive) and across it (turning, counter-clockwise positive), m/s.
+fn formation_motion_mps(state: &OacState) -> DVec2 {
     let mean = (0..NUM_BASES).map(|i| state.prev_action(i)).sum::<DVec2>() / NUM_BASES as f64;
     (0..NUM_BASES)
         .map(|i| {
             let out = state.base(i).truncate().normalize_or_zero();
-            (state.prev_action(i) - mean).dot(out)
+            let v = state.prev_action(i) - mean;
+            DVec2::new(v.dot(out), v.dot(out.perp()))
         })
-        .sum::<f64>()
+        .sum::<DVec2>()
         / NUM_BASES as f64
 }
 
-/// How fast the previous command turned the formation about the MP: the mean over the bases
-/// of their velocity relative to the mean, across the direction from the MP to the base
-/// (counter-clockwise positive), m/s.
-fn turning_mps(state: &OacState) -> f64 {
-    let mean = (0..NUM_BASES).map(|i| state.prev_action(i)).sum::<DVec2>() / NUM_BASES as f64;
-    (0..NUM_BASES)
-        .map(|i| {
-            let out = state.base(i).truncate().normalize_or_zero();
-            (state.prev_action(i) - mean).dot(out.perp())
-        })
-        .sum::<f64>()
-        / NUM_BASES as f64
+/// How fast the previous command moved the bases apart (see [`formation_motion_mps`]), m/s.
+fn spreading_mps(state: &OacState) -> f64 {
+    formation_motion_mps(state).x
 }
 
 /// Angle wrapped into (-pi, pi].
@@ -530,7 +523,7 @@ impl Detour {
         let least = |shifts: &mut dyn Iterator<Item = usize>| {
             shifts.min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
         };
-        let turning = turning_mps(state);
+        let turning = formation_motion_mps(state).y;
         let committed = (c.rotation_commit_mps > 0.0 && turning.abs() > c.rotation_commit_mps)
             .then(|| {
                 least(&mut (0..NUM_BASES).filter(|&k| {
@@ -545,14 +538,14 @@ impl Detour {
 
         // 3. Velocities, scaled together.
         let mut v: [DVec2; NUM_BASES] = std::array::from_fn(|i| {
-            let turn = wrap(slots[(i + shift) % NUM_BASES] - angles[i]);
+            let to_slot = wrap(slots[(i + shift) % NUM_BASES] - angles[i]);
             if c.drive_on_circle {
                 // Radially to the circle, along it to the slot.
                 let out = DVec2::from_angle(angles[i]);
                 let r = bases[i].length();
-                v_mp + (out * (radius - r) + out.perp() * (radius * turn)) * c.k_shape_per_s
+                v_mp + (out * (radius - r) + out.perp() * (radius * to_slot)) * c.k_shape_per_s
             } else {
-                let slot = DVec2::from_angle(angles[i] + turn) * radius;
+                let slot = DVec2::from_angle(angles[i] + to_slot) * radius;
                 v_mp + (slot - bases[i]) * c.k_shape_per_s
             }
         });
@@ -654,11 +647,12 @@ mod tests {
 
     /// The mean tangential speed of a command about the MP (counter-clockwise positive).
     fn turn_of(state: &OacState, v: &[DVec2; NUM_BASES]) -> f64 {
-        let m = mean(v);
-        (0..NUM_BASES)
-            .map(|i| (v[i] - m).dot(state.base(i).truncate().normalize().perp()))
-            .sum::<f64>()
-            / NUM_BASES as f64
+        let mut s = *state;
+        for (i, x) in v.iter().enumerate() {
+            let k = cdpr_sim::oac::IDX_PREV_ACTION + 2 * i;
+            s.0[k..k + 2].copy_from_slice(&[x.x, x.y]);
+        }
+        formation_motion_mps(&s).y
     }
 
     #[test]
