@@ -520,20 +520,19 @@ impl Detour {
                 .sum::<f64>()
                 / NUM_BASES as f64
         };
-        let least = |shifts: &mut dyn Iterator<Item = usize>| {
-            shifts.min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
+        // The cheapest assignment among those `allowed`.
+        let least = |allowed: &dyn Fn(usize) -> bool| {
+            (0..NUM_BASES)
+                .filter(|&k| allowed(k))
+                .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
         };
         let turning = formation_motion_mps(state).y;
-        let committed = (c.rotation_commit_mps > 0.0 && turning.abs() > c.rotation_commit_mps)
-            .then(|| {
-                least(&mut (0..NUM_BASES).filter(|&k| {
-                    let t = turn(k);
-                    t * turning > 0.0 && t.abs() <= c.rotation_commit_deg.to_radians()
-                }))
-            })
-            .flatten();
+        let committed = c.rotation_commit_mps > 0.0 && turning.abs() > c.rotation_commit_mps;
+        let max_turn = c.rotation_commit_deg.to_radians();
         let shift = committed
-            .or_else(|| least(&mut (0..NUM_BASES)))
+            .then(|| least(&|k| turn(k) * turning > 0.0 && turn(k).abs() <= max_turn))
+            .flatten()
+            .or_else(|| least(&|_| true))
             .unwrap_or(0);
 
         // 3. Velocities, scaled together.

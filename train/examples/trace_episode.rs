@@ -7,6 +7,7 @@
 
 use cdpr_coordinator::avoidance::to_action;
 use cdpr_coordinator::detour::{Detour, DetourConfig};
+use cdpr_proto::NUM_BASES;
 use cdpr_proto::params::Params;
 use cdpr_sim::oac::{OacState, RewardStage};
 use cdpr_train::env::{Env, EnvConfig, episode_seed};
@@ -37,7 +38,6 @@ fn main() -> anyhow::Result<()> {
     loop {
         // The noisy observation, as the evaluation's controllers see it.
         let o = env.observe();
-        let obs = o;
         let state = OacState(std::array::from_fn(|k| f64::from(o[k])));
         let v = det.velocities(&state);
         let mode = if det.passing_over(&state) {
@@ -49,7 +49,7 @@ fn main() -> anyhow::Result<()> {
         let (a, err) = match student.as_mut() {
             Some(p) => {
                 let a = p.act(&o)?;
-                let err = (0..4)
+                let err = (0..NUM_BASES)
                     .map(|i| (a[2 * i] - label[2 * i]).hypot(a[2 * i + 1] - label[2 * i + 1]))
                     .fold(0.0f32, f32::max);
                 (a, err)
@@ -63,22 +63,22 @@ fn main() -> anyhow::Result<()> {
             .iter()
             .map(|b| (b.p.truncate() - mp.truncate()).length())
             .sum::<f64>()
-            / 4.0;
-        let o = env.obstacle();
+            / NUM_BASES as f64;
+        let obstacle = env.obstacle();
         let gaps: Vec<String> = w
             .bases()
             .iter()
             .map(|b| {
                 format!(
                     "{:.2}",
-                    (b.p.truncate() - o.p.truncate()).length() - o.radius_m()
+                    (b.p.truncate() - obstacle.p.truncate()).length() - obstacle.radius_m()
                 )
             })
             .collect();
         if std::env::var("TRACE_FULL").is_ok() {
             println!(
                 "  state {:?}",
-                obs.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>()
+                o.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>()
             );
             println!(
                 "  label {:?}",
@@ -95,8 +95,8 @@ fn main() -> anyhow::Result<()> {
             mp.x,
             mp.y,
             mp.z,
-            o.p.x,
-            o.p.y,
+            obstacle.p.x,
+            obstacle.p.y,
             gaps,
             env.stats().contact_periods_by_kind,
             v[0].x,
