@@ -75,8 +75,17 @@ pub fn export_checkpoint(checkpoint: &Path, out: &Path) -> Result<u64> {
     Ok(trainer.total_updates())
 }
 
+/// What `cdpr train` did.
+pub struct Trained {
+    /// The run's summary (also written next to the model).
+    pub summary: TrainSummary,
+    /// Whether this invocation wrote the model file: a resumed run that found no better policy
+    /// (and does not export its last) leaves the earlier file as it was.
+    pub wrote_model: bool,
+}
+
 /// `cdpr train`.
-pub fn train(args: TrainArgs) -> Result<TrainSummary> {
+pub fn train(args: TrainArgs) -> Result<Trained> {
     let mut cfg = match &args.config {
         Some(p) => {
             let text = std::fs::read_to_string(p)
@@ -145,6 +154,7 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
     let out = args.out.clone();
     let ckpt_path = paths.checkpoint.clone();
     let mut save_err = None;
+    let mut wrote_model = false;
     let summary = trainer.run(
         |line| eprintln!("train: {line}"),
         |ck, best| {
@@ -152,6 +162,7 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
                 write_atomic(&ckpt_path, serde_json::to_string(ck)?.as_bytes())?;
                 if let Some(w) = best {
                     export_model(w, &ck.config, &out, &[])?;
+                    wrote_model = true;
                 }
                 Ok(())
             })();
@@ -166,12 +177,16 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
     // No stage-2 evaluation yet (a short run): export the final policy so a file exists.
     if summary.best_eval.is_none() {
         export_model(&trainer.best_weights(), &cfg, &args.out, &[])?;
+        wrote_model = true;
     }
     write_atomic(
         &args.out.with_extension("json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
-    Ok(summary)
+    Ok(Trained {
+        summary,
+        wrote_model,
+    })
 }
 
 /// Which controller `cdpr eval` drives.

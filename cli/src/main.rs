@@ -365,7 +365,10 @@ fn main() -> Result<()> {
             max_updates,
             resume,
         } => {
-            let summary = learn::train(TrainArgs {
+            let learn::Trained {
+                summary,
+                wrote_model,
+            } = learn::train(TrainArgs {
                 stages,
                 out: out.clone(),
                 config,
@@ -374,12 +377,16 @@ fn main() -> Result<()> {
                 max_updates,
                 resume,
             })?;
+            let model = if wrote_model {
+                format!("model {}", out.display())
+            } else {
+                format!("no better policy: {} not written", out.display())
+            };
             eprintln!(
-                "train: {} updates, {} episodes, {:.0} s, model {}, summary {}",
+                "train: {} updates, {} episodes, {:.0} s, {model}, summary {}",
                 summary.updates,
                 summary.episodes,
                 summary.wall_s,
-                out.display(),
                 out.with_extension("json").display()
             );
             if !summary.losses_finite {

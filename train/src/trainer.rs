@@ -121,6 +121,21 @@ pub struct TrainConfig {
     /// its best evaluation's: the 200-episode evaluation cannot rank policies a few episodes
     /// in a thousand apart, and a run that anneals the learning rate ends with its best.
     pub export_last: bool,
+    /// A training episode the policy drove (not the teacher) that fails (a contact, a timeout,
+    /// a stretched cable) has its transitions stored this many times more: the states where the
+    /// policy goes wrong, a percent or two of its episodes, weigh that much more in the
+    /// behaviour cloning (and the critics' minibatches) than the states it already handles. 0:
+    /// each transition once.
+    pub failure_replays: usize,
+    /// Iterate averaging (Polyak and Juditsky 1992; "stochastic weight averaging", Izmailov et
+    /// al. 2018): from this many updates (of both kinds) on, the run keeps the running mean of
+    /// the policy's weights, sampled every `average_every_updates`, and ends with that mean as
+    /// its policy, evaluated and exported (needs `export_last`). At a small constant learning
+    /// rate consecutive policies differ by minibatch noise a few episodes in a thousand wide;
+    /// their mean sits nearer the middle of that spread. 0: off.
+    pub average_from_updates: u64,
+    /// Updates between two policies taken into the average.
+    pub average_every_updates: u64,
     /// Weight of the behaviour-cloning term at the start.
     pub bc_weight: f64,
     /// Its weight after `teacher_decay_updates` (linear in between).
@@ -169,6 +184,9 @@ impl Default for TrainConfig {
             start_label_weight: 1.0,
             start_label_decisions: 10,
             export_last: false,
+            failure_replays: 0,
+            average_from_updates: 0,
+            average_every_updates: 1_000,
             teacher_noise_mps: 0.0,
             bc_weight: 10.0,
             bc_weight_final: 2.0,
@@ -186,6 +204,16 @@ impl TrainConfig {
         check_positive("over_label_weight", self.over_label_weight)?;
         check_positive("start_label_weight", self.start_label_weight)?;
         check_non_negative("teacher_noise_mps", self.teacher_noise_mps)?;
+        if self.average_from_updates > 0 {
+            if !self.export_last {
+                return Err(cdpr_proto::ConfigError::Invalid {
+                    field: "average_from_updates".into(),
+                    value: self.average_from_updates.to_string(),
+                    reason: "the average is the run's last policy: set export_last = true".into(),
+                });
+            }
+            check_positive("average_every_updates", self.average_every_updates as f64)?;
+        }
         self.deploy.validate()
     }
 
@@ -202,6 +230,9 @@ impl TrainConfig {
         self.start_label_weight = next.start_label_weight;
         self.start_label_decisions = next.start_label_decisions;
         self.export_last = next.export_last;
+        self.failure_replays = next.failure_replays;
+        self.average_from_updates = next.average_from_updates;
+        self.average_every_updates = next.average_every_updates;
         self.teacher_noise_mps = next.teacher_noise_mps;
         self.bc_weight = next.bc_weight;
         self.bc_weight_final = next.bc_weight_final;
@@ -279,6 +310,49 @@ pub struct Checkpoint {
     pub evals: Vec<EvalPoint>,
     /// Best evaluation success so far, and the update it came from.
     pub best: Option<(f64, u64)>,
+    /// The running mean of the policy's weights (`average_from_updates`), if one has begun.
+    #[serde(default)]
+    pub average: Option<WeightAverage>,
+}
+
+/// The running mean of a network's layers, one sample at a time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WeightAverage {
+    /// The mean of every layer, in the network's layer order.
+    pub layers: Vec<Dense>,
+    /// Samples taken.
+    pub count: u64,
+}
+
+impl WeightAverage {
+    /// The mean of one sample.
+    pub fn new(layers: Vec<Dense>) -> Self {
+        Self { layers, count: 1 }
+    }
+
+    /// Takes one more sample into the mean (`m += (x - m) / n`, which stays accurate over many
+    /// samples where a running sum of f32 would not). A sample of another shape is refused.
+    pub fn add(&mut self, layers: &[Dense]) -> Result<(), String> {
+        if !self.has_shape_of(layers) {
+            return Err("a sample of another shape than the average".into());
+        }
+        self.count += 1;
+        let k = 1.0 / self.count as f32;
+        for (m, x) in self.layers.iter_mut().zip(layers) {
+            for (a, b) in m.w.iter_mut().zip(&x.w).chain(m.b.iter_mut().zip(&x.b)) {
+                *a += (b - *a) * k;
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether `layers` have the average's shapes, layer by layer.
+    pub fn has_shape_of(&self, layers: &[Dense]) -> bool {
+        layers.len() == self.layers.len()
+            && layers.iter().zip(&self.layers).all(|(a, b)| {
+                (a.d_in, a.d_out, a.w.len(), a.b.len()) == (b.d_in, b.d_out, b.w.len(), b.b.len())
+            })
+    }
 }
 
 /// What a finished run reports.
@@ -376,6 +450,10 @@ pub struct Trainer {
     deploy_replay: Replay,
     deploy_rng: ChaCha8Rng,
     deploy_rollouts: u64,
+    average: Option<WeightAverage>,
+    /// Each environment's transitions of its current episode (kept for `failure_replays`).
+    episode: Vec<Vec<Transition>>,
+    failure_transitions: u64,
 }
 
 /// A teacher's velocities (m/s) in the policy's [-1, 1] action units.
@@ -438,6 +516,9 @@ impl Trainer {
             deploy_replay: Replay::new(cfg.deploy.capacity.max(1)),
             deploy_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xDE91_0700),
             deploy_rollouts: 0,
+            average: None,
+            episode: vec![Vec::new(); cfg.envs],
+            failure_transitions: 0,
             cfg,
             params,
         }
@@ -463,6 +544,14 @@ impl Trainer {
         t.evals = ck.evals.clone();
         t.best = ck.best;
         t.best_weights = Some(t.weights());
+        if let Some(a) = &ck.average {
+            if !a.has_shape_of(&t.actor_layers()) {
+                return Err(
+                    "the checkpoint's weight average has another shape than its policy".into(),
+                );
+            }
+            t.average = Some(a.clone());
+        }
         for e in t.envs.iter_mut() {
             e.set_stage(stage_of(t.stage));
             // Episodes of a resumed run come from a fresh stream.
@@ -487,7 +576,7 @@ impl Trainer {
     pub fn checkpoint(&self, wall_s: f64) -> Checkpoint {
         Checkpoint {
             config: self.cfg.clone(),
-            actor: self.sac.actor.layers().into_iter().map(dense).collect(),
+            actor: self.actor_layers(),
             critics: self.sac.critics.layers().into_iter().map(dense).collect(),
             target: self.sac.target.layers().into_iter().map(dense).collect(),
             log_alpha: self.sac.log_alpha,
@@ -501,7 +590,56 @@ impl Trainer {
             curve: self.curve.clone(),
             evals: self.evals.clone(),
             best: self.best,
+            average: self.average.clone(),
         }
+    }
+
+    /// Transitions of failed policy episodes stored again so far (`failure_replays`).
+    pub fn failure_transitions(&self) -> u64 {
+        self.failure_transitions
+    }
+
+    /// Transitions the replay buffer holds.
+    pub fn replay_len(&self) -> usize {
+        self.replay.len()
+    }
+
+    /// The running mean of the policy's weights so far (`average_from_updates`).
+    pub fn average(&self) -> Option<&WeightAverage> {
+        self.average.as_ref()
+    }
+
+    fn actor_layers(&self) -> Vec<Dense> {
+        self.sac.actor.layers().into_iter().map(dense).collect()
+    }
+
+    /// Takes the policy now into the average when a sample is due: the `k`-th (from 0) at
+    /// `average_from_updates + k * average_every_updates` updates, or the first step after.
+    fn maybe_average(&mut self) {
+        let (from, every) = (
+            self.cfg.average_from_updates,
+            self.cfg.average_every_updates,
+        );
+        let taken = self.average.as_ref().map_or(0, |a| a.count);
+        if from == 0 || self.total_updates() < from + taken * every {
+            return;
+        }
+        let layers = self.actor_layers();
+        match self.average.as_mut() {
+            // The actor's shape is fixed and a resumed average was checked against it.
+            Some(a) => a.add(&layers).expect("the average has the actor's shape"),
+            None => self.average = Some(WeightAverage::new(layers)),
+        }
+    }
+
+    /// Ends the average: the policy becomes the mean of its samples. Returns how many.
+    fn take_average(&mut self) -> Result<Option<u64>, String> {
+        let Some(a) = self.average.take() else {
+            return Ok(None);
+        };
+        let dev = self.sac.device().clone();
+        load_layers(self.sac.actor.layers_mut(), &a.layers, &dev)?;
+        Ok(Some(a.count))
     }
 
     fn window_point(&self, wall_s: f64) -> CurvePoint {
@@ -683,7 +821,7 @@ impl Trainer {
             let shaped = r.reward + gamma * phi2 - phi;
             let s2 = env.observe();
             let s2n = self.sac.normaliser.apply(&s2);
-            self.replay.push(&Transition {
+            let tr = Transition {
                 s: x[k],
                 a,
                 r: shaped as f32,
@@ -691,10 +829,22 @@ impl Trainer {
                 done: if r.outcome.terminal() { 1.0 } else { 0.0 },
                 teacher: labels[k].unwrap_or([0.0; ACTION_DIM]),
                 teacher_w: label_w[k],
-            });
+            };
+            self.replay.push(&tr);
             self.transitions += 1;
+            if self.cfg.failure_replays > 0 && !self.teacher_drives[k] {
+                self.episode[k].push(tr);
+            }
             if r.outcome.done() {
                 self.episodes += 1;
+                let failed = !self.teacher_drives[k] && !env.stats().success();
+                let episode = std::mem::take(&mut self.episode[k]);
+                if failed {
+                    for _ in 0..self.cfg.failure_replays {
+                        episode.iter().for_each(|t| self.replay.push(t));
+                    }
+                    self.failure_transitions += (episode.len() * self.cfg.failure_replays) as u64;
+                }
                 // The windows (stage switch, curve) measure the policy's own episodes.
                 if self.teacher_drives[k] {
                     self.teacher_episodes += 1;
@@ -837,6 +987,7 @@ impl Trainer {
                     updates_since_log += 1;
                 }
             }
+            self.maybe_average();
             self.maybe_switch_stage();
             if let Some(n) = next_deploy.filter(|n| self.imitating() && self.total_updates() >= *n)
             {
@@ -898,7 +1049,7 @@ impl Trainer {
                 self.curve.push(p);
                 let st = self.last_stats;
                 log(&format!(
-                    "{} | episodes {} ({} by the teacher) | steps {} | updates {} ({:.1}/s) | return r2 {:.0} | reach {:.2} | success {:.2} | alpha {:.3} | q {:.1} | bc {:.4} | t {:.0}s",
+                    "{} | episodes {} ({} by the teacher) | steps {}{} | updates {} ({:.1}/s) | return r2 {:.0} | reach {:.2} | success {:.2} | alpha {:.3} | q {:.1} | bc {:.4} | t {:.0}s",
                     if self.imitating() {
                         "imitation".to_string()
                     } else {
@@ -907,6 +1058,11 @@ impl Trainer {
                     self.episodes,
                     self.teacher_episodes,
                     self.transitions,
+                    if self.cfg.failure_replays > 0 {
+                        format!(" ({} of failures stored again)", self.failure_transitions)
+                    } else {
+                        String::new()
+                    },
                     self.total_updates(),
                     updates_since_log as f64 / dt,
                     p.mean_return_r2,
@@ -924,14 +1080,27 @@ impl Trainer {
         self.curve.push(self.window_point(w));
         let mut last = None;
         if self.cfg.export_last {
-            if self
-                .evals
-                .last()
-                .is_none_or(|e| e.updates != self.total_updates())
+            // The run's last policy: the average of its samples where it keeps one.
+            let averaged = match self.take_average() {
+                Ok(n) => n,
+                Err(e) => {
+                    log(&format!("weight average not applied: {e}"));
+                    None
+                }
+            };
+            if averaged.is_some()
+                || self
+                    .evals
+                    .last()
+                    .is_none_or(|e| e.updates != self.total_updates())
             {
                 let report = self.evaluate();
+                let what = match averaged {
+                    Some(n) => format!("the average of {n} policies"),
+                    None => "the last".to_string(),
+                };
                 log(&format!(
-                    "eval @ {} updates (the last): success {:.3} reach {:.3} collision {:.3}",
+                    "eval @ {} updates ({what}): success {:.3} reach {:.3} collision {:.3}",
                     self.total_updates(),
                     report.success_rate,
                     report.reach_rate,

@@ -2,10 +2,11 @@
 //! the stage switch and the checkpoint work, and a resumed run goes on from where the checkpoint
 //! left it. Without a teacher the run is plain SAC from random warm-up actions.
 
+use cdpr_policy::Dense;
 use cdpr_proto::params::Params;
 use cdpr_train::deploy::DeployConfig;
 use cdpr_train::sac::SacConfig;
-use cdpr_train::trainer::{Checkpoint, TrainConfig, Trainer};
+use cdpr_train::trainer::{Checkpoint, TrainConfig, Trainer, WeightAverage};
 
 fn tiny(stages: u8) -> TrainConfig {
     TrainConfig {
@@ -172,6 +173,9 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         start_label_weight: 2.0,
         start_label_decisions: 7,
         export_last: true,
+        failure_replays: 3,
+        average_from_updates: 50,
+        average_every_updates: 7,
         teacher_noise_mps: 0.04,
         bc_weight: 3.0,
         ..trained.clone()
@@ -194,6 +198,14 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         (2.0, 7)
     );
     assert!(trained.export_last);
+    assert_eq!(
+        (
+            trained.failure_replays,
+            trained.average_from_updates,
+            trained.average_every_updates
+        ),
+        (3, 50, 7)
+    );
     // What was trained with stays.
     assert_eq!((trained.seed, trained.envs), (tiny(2).seed, tiny(2).envs));
     let mut other = next.clone();
@@ -223,6 +235,146 @@ fn a_negative_label_weight_or_teacher_noise_is_refused() {
     };
     let err = noise.validate().unwrap_err();
     assert_eq!(err.field(), Some("teacher_noise_mps"), "{err}");
+    let average = TrainConfig {
+        average_from_updates: 10,
+        ..tiny(2)
+    };
+    let err = average.validate().unwrap_err();
+    assert_eq!(err.field(), Some("average_from_updates"), "{err}");
+    assert!(err.to_string().contains("export_last"), "{err}");
+    let every = TrainConfig {
+        average_from_updates: 10,
+        average_every_updates: 0,
+        export_last: true,
+        ..tiny(2)
+    };
+    let err = every.validate().unwrap_err();
+    assert_eq!(err.field(), Some("average_every_updates"), "{err}");
+}
+
+fn layer(w: &[f32], b: &[f32]) -> Dense {
+    Dense {
+        d_in: 1,
+        d_out: w.len(),
+        w: w.to_vec(),
+        b: b.to_vec(),
+    }
+}
+
+#[test]
+fn the_weight_average_is_the_mean_of_its_samples_and_refuses_another_shape() {
+    let mut a = WeightAverage::new(vec![layer(&[1.0, -2.0], &[0.5, 0.0])]);
+    a.add(&[layer(&[3.0, 2.0], &[1.5, 1.0])]).unwrap();
+    a.add(&[layer(&[5.0, 3.0], &[-2.0, 2.0])]).unwrap();
+    assert_eq!(a.count, 3);
+    assert_eq!(a.layers[0].w, [3.0, 1.0]);
+    assert_eq!(a.layers[0].b, [0.0, 1.0]);
+    assert!(a.add(&[layer(&[1.0], &[1.0])]).is_err(), "another shape");
+    assert!(a.add(&[]).is_err(), "another number of layers");
+    assert_eq!(a.count, 3, "a refused sample is not counted");
+}
+
+/// The imitation alone, 30 updates one per step, a checkpoint every 5, averaging from 10
+/// every 5: samples at 10, 15, 20, 25 and 30.
+fn averaging() -> TrainConfig {
+    TrainConfig {
+        max_updates: 30,
+        imitation_updates: 30,
+        eval_every_updates: 1000,
+        checkpoint_every_updates: 5,
+        export_last: true,
+        average_from_updates: 10,
+        average_every_updates: 5,
+        deploy: DeployConfig {
+            every_updates: 0,
+            ..DeployConfig::default()
+        },
+        ..tiny(2)
+    }
+}
+
+#[test]
+fn an_averaging_run_ends_with_the_mean_of_its_sampled_policies() {
+    let mut t = Trainer::new(averaging(), Params::default());
+    let mut checkpoints: Vec<Checkpoint> = Vec::new();
+    let mut exported = Vec::new();
+    let mut lines = Vec::new();
+    let summary = t.run(
+        |l| lines.push(l.to_string()),
+        |ck, best| {
+            checkpoints.push(ck.clone());
+            if let Some(w) = best {
+                exported.push(w.clone());
+            }
+        },
+    );
+    let (last, during) = checkpoints.split_last().unwrap();
+    let at = |n: u64| during.iter().find(|c| c.bc_updates == n).unwrap();
+    assert_eq!(at(5).average, None, "before average_from_updates");
+    assert_eq!(at(10).average.as_ref().map(|a| a.count), Some(1));
+    assert_eq!(at(25).average.as_ref().map(|a| a.count), Some(4));
+    // The mean, layer by layer, of the policies checkpointed at the sampling points.
+    let sampled: Vec<&Checkpoint> = [10, 15, 20, 25, 30].into_iter().map(at).collect();
+    for (k, l) in last.actor.iter().enumerate() {
+        for (j, v) in l.w.iter().enumerate() {
+            let mean = sampled.iter().map(|c| c.actor[k].w[j]).sum::<f32>() / 5.0;
+            assert!(
+                (v - mean).abs() < 1e-6,
+                "layer {k} weight {j}: {v} against {mean}"
+            );
+        }
+        for (j, v) in l.b.iter().enumerate() {
+            let mean = sampled.iter().map(|c| c.actor[k].b[j]).sum::<f32>() / 5.0;
+            assert!(
+                (v - mean).abs() < 1e-6,
+                "layer {k} bias {j}: {v} against {mean}"
+            );
+        }
+    }
+    assert!(last.actor != at(30).actor, "the policies differed");
+    assert_eq!(last.average, None, "the average ended in the policy");
+    // The average is evaluated, recorded and exported.
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("(the average of 5 policies)")),
+        "{lines:?}"
+    );
+    assert_eq!(summary.evals.last().map(|e| e.updates), Some(30));
+    assert!(exported.last() == Some(&t.weights()));
+}
+
+#[test]
+fn a_resumed_run_goes_on_with_its_average() {
+    let mut t = Trainer::new(averaging(), Params::default());
+    let mut checkpoints: Vec<Checkpoint> = Vec::new();
+    t.run(|_| {}, |ck, _| checkpoints.push(ck.clone()));
+    let ck = checkpoints.iter().find(|c| c.bc_updates == 20).unwrap();
+    let json = serde_json::to_string(ck).unwrap();
+    let ck: Checkpoint = serde_json::from_str(&json).unwrap();
+    assert_eq!(ck.average.as_ref().map(|a| a.count), Some(3));
+    let mut r = Trainer::resume(&ck, Params::default()).unwrap();
+    assert_eq!(r.average(), ck.average.as_ref());
+    let mut resumed: Vec<Checkpoint> = Vec::new();
+    let mut lines = Vec::new();
+    r.run(
+        |l| lines.push(l.to_string()),
+        |ck, _| resumed.push(ck.clone()),
+    );
+    let at25 = resumed.iter().find(|c| c.bc_updates == 25).unwrap();
+    assert_eq!(at25.average.as_ref().map(|a| a.count), Some(4));
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("(the average of 5 policies)")),
+        "{lines:?}"
+    );
+
+    // An average of another shape than the policy is refused.
+    let mut bad = ck.clone();
+    bad.average.as_mut().unwrap().layers.pop();
+    let err = Trainer::resume(&bad, Params::default()).err().unwrap();
+    assert!(err.contains("average"), "{err}");
 }
 
 #[test]
@@ -265,4 +417,48 @@ fn without_a_teacher_the_run_is_plain_sac() {
             .all(|l| !l.starts_with("stage") || l.contains("(0 by the teacher)")),
         "{lines:?}"
     );
+}
+
+#[test]
+fn failed_episodes_of_the_policy_are_stored_again_and_the_teachers_are_not() {
+    // Episodes of 1 s (10 decisions) all time out. After the warm-up the policy drives every
+    // episode (teacher_share 0), or the teacher does (teacher_share 1).
+    let run = |failure_replays: usize, teacher_share: f64| {
+        let mut cfg = TrainConfig {
+            max_updates: 40,
+            imitation_updates: 40,
+            eval_every_updates: 1000,
+            failure_replays,
+            teacher_share,
+            teacher_share_final: teacher_share,
+            deploy: DeployConfig {
+                every_updates: 0,
+                ..DeployConfig::default()
+            },
+            ..tiny(2)
+        };
+        cfg.env.max_episode_s = 1.0;
+        let mut t = Trainer::new(cfg, Params::default());
+        let summary = t.run(|_| {}, |_, _| {});
+        (summary, t)
+    };
+    let (summary, t) = run(2, 0.0);
+    let again = t.failure_transitions();
+    assert!(again > 0, "no failure was stored again");
+    assert_eq!(
+        again % 20,
+        0,
+        "whole episodes of 10 transitions, twice: {again}"
+    );
+    assert_eq!(t.replay_len() as u64, summary.transitions + again);
+    let (summary, t) = run(0, 0.0);
+    assert_eq!(t.failure_transitions(), 0);
+    assert_eq!(t.replay_len() as u64, summary.transitions);
+    let (summary, t) = run(2, 1.0);
+    assert_eq!(
+        t.failure_transitions(),
+        0,
+        "the teacher's episodes are not replayed"
+    );
+    assert_eq!(t.replay_len() as u64, summary.transitions);
 }
