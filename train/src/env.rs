@@ -73,6 +73,12 @@ pub struct EnvConfig {
     pub moving_start_offset_m: [f64; 2],
     /// Range of a moving obstacle's speed, m/s.
     pub moving_speed_mps: [f64; 2],
+    /// At reset the robot (its bases, its cables and the MP) is at least this far from the
+    /// obstacle where the obstacle starts; a layout closer is drawn again, m. The draw above
+    /// can put the obstacle's surface on a base of a turned square (0.45 m ahead of the MP, a
+    /// corner 0.29 m ahead, the box reaching 0.18 m further), or start a moving obstacle on
+    /// one: 2 episodes in 4,000 began in contact, failed by every controller whatever it did.
+    pub min_start_clearance_m: f64,
     /// Standard deviation of the noise on every position in the observation, m.
     pub obs_noise_std_m: f64,
     /// Largest action latency, control periods (drawn per episode, uniform 0..=max).
@@ -101,6 +107,7 @@ impl Default for EnvConfig {
             moving_probability: 0.5,
             moving_start_offset_m: [0.3, 1.3],
             moving_speed_mps: [0.05, 0.20],
+            min_start_clearance_m: 0.05,
             obs_noise_std_m: 0.002,
             action_latency_periods_max: 2,
             a_max_range_mps2: [0.7, 1.3],
@@ -300,6 +307,19 @@ pub fn draw_layout(cfg: &EnvConfig, params: &Params, rng: &mut ChaCha8Rng) -> Ep
     }
 }
 
+/// The robot's smallest distance from the obstacles now (bases, cables, MP), m.
+pub fn start_clearance_m(world: &World) -> f64 {
+    let c = world.collisions();
+    [
+        CollisionKind::MbObstacle,
+        CollisionKind::CableObstacle,
+        CollisionKind::MpObstacle,
+    ]
+    .iter()
+    .map(|k| c.get(*k).clearance_m)
+    .fold(f64::INFINITY, f64::min)
+}
+
 /// One environment: a simulated CDPR, an obstacle and a target.
 pub struct Env {
     cfg: EnvConfig,
@@ -319,8 +339,7 @@ impl Env {
     /// An environment whose episodes come from `seed`'s stream.
     pub fn new(cfg: EnvConfig, params: Params, stage: RewardStage, seed: u64) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let layout = draw_layout(&cfg, &params, &mut rng);
-        let world = Self::world_for(&params, &layout);
+        let (layout, world) = Self::draw_clear(&cfg, &params, &mut rng);
         let stats = Self::fresh_stats(&layout);
         let mut env = Self {
             cfg,
@@ -361,9 +380,28 @@ impl Env {
         World::new(&p, layout.bases, vec![obstacle]).expect("episode layout is feasible")
     }
 
+    /// Draws layouts until the robot starts at least `min_start_clearance_m` from the
+    /// obstacle (at most `MAX_DRAWS`; the default ranges redraw about one layout in a hundred).
+    fn draw_clear(
+        cfg: &EnvConfig,
+        params: &Params,
+        rng: &mut ChaCha8Rng,
+    ) -> (EpisodeLayout, World) {
+        const MAX_DRAWS: usize = 1_000;
+        let mut draws = 0;
+        loop {
+            let layout = draw_layout(cfg, params, rng);
+            let world = Self::world_for(params, &layout);
+            draws += 1;
+            if start_clearance_m(&world) >= cfg.min_start_clearance_m || draws >= MAX_DRAWS {
+                return (layout, world);
+            }
+        }
+    }
+
     /// Starts the next episode of this environment's stream.
     pub fn reset(&mut self) {
-        self.layout = draw_layout(&self.cfg, &self.base_params, &mut self.rng);
+        self.layout = Self::draw_clear(&self.cfg, &self.base_params, &mut self.rng).0;
         self.restart();
     }
 

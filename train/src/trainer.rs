@@ -105,6 +105,11 @@ pub struct TrainConfig {
     /// applies when it drives an episode, m/s (its labels stay clean): the demonstrations then
     /// show how the teacher recovers from small errors (DART, Laskey et al. 2017). 0: none.
     pub teacher_noise_mps: f64,
+    /// The same noise, m/s, on the velocities the policy applies when it drives an episode
+    /// during the imitation (the labels are the teacher's of the states reached): the policy's
+    /// own episodes then also visit the states a little off its path, where its rare failures
+    /// begin. 0: none.
+    pub policy_noise_mps: f64,
     /// Weight of a label in the behaviour-cloning loss where the teacher passes over the
     /// obstacle, against 1 for the others: passing over is a tenth of the teacher's states and
     /// needs the formation spread to a few centimetres.
@@ -188,6 +193,7 @@ impl Default for TrainConfig {
             average_from_updates: 0,
             average_every_updates: 1_000,
             teacher_noise_mps: 0.0,
+            policy_noise_mps: 0.0,
             bc_weight: 10.0,
             bc_weight_final: 2.0,
             env: EnvConfig::default(),
@@ -204,6 +210,7 @@ impl TrainConfig {
         check_positive("over_label_weight", self.over_label_weight)?;
         check_positive("start_label_weight", self.start_label_weight)?;
         check_non_negative("teacher_noise_mps", self.teacher_noise_mps)?;
+        check_non_negative("policy_noise_mps", self.policy_noise_mps)?;
         if self.average_from_updates > 0 {
             if !self.export_last {
                 return Err(cdpr_proto::ConfigError::Invalid {
@@ -234,6 +241,7 @@ impl TrainConfig {
         self.average_from_updates = next.average_from_updates;
         self.average_every_updates = next.average_every_updates;
         self.teacher_noise_mps = next.teacher_noise_mps;
+        self.policy_noise_mps = next.policy_noise_mps;
         self.bc_weight = next.bc_weight;
         self.bc_weight_final = next.bc_weight_final;
         self.deploy = next.deploy.clone();
@@ -793,15 +801,24 @@ impl Trainer {
                 None => 0.0,
             })
             .collect();
-        let noise = (self.cfg.teacher_noise_mps / f64::from(scale)) as f32;
+        let teacher_noise = (self.cfg.teacher_noise_mps / f64::from(scale)) as f32;
+        let policy_noise = if self.imitating() {
+            (self.cfg.policy_noise_mps / f64::from(scale)) as f32
+        } else {
+            0.0
+        };
         for (k, a) in actions.iter_mut().enumerate() {
-            if let (true, Some(l)) = (self.teacher_drives[k], labels[k]) {
-                *a = l;
-                if noise > 0.0 {
-                    for x in a.iter_mut() {
-                        let e: f32 = self.rng.sample(StandardNormal);
-                        *x = (*x + noise * e).clamp(-1.0, 1.0);
-                    }
+            let noise = match (self.teacher_drives[k], labels[k]) {
+                (true, Some(l)) => {
+                    *a = l;
+                    teacher_noise
+                }
+                _ => policy_noise,
+            };
+            if noise > 0.0 {
+                for x in a.iter_mut() {
+                    let e: f32 = self.rng.sample(StandardNormal);
+                    *x = (*x + noise * e).clamp(-1.0, 1.0);
                 }
             }
         }

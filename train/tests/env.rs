@@ -3,7 +3,7 @@
 
 use cdpr_proto::params::Params;
 use cdpr_sim::oac::RewardStage;
-use cdpr_train::env::{Env, EnvConfig, Outcome, episode_seed};
+use cdpr_train::env::{Env, EnvConfig, Outcome, episode_seed, start_clearance_m};
 use glam::DVec2;
 
 fn env(seed: u64) -> Env {
@@ -158,4 +158,33 @@ fn the_detour_distance_is_finite_everywhere() {
         assert!(d.is_finite() && d >= (t - p).length() - 1e-9, "{p}: {d}");
     }
     assert!(g(DVec2::ZERO, t, DVec2::ZERO, 0.6).is_finite());
+}
+
+#[test]
+fn every_episode_starts_clear_of_the_obstacle() {
+    // Episodes 0..2000 of the evaluation's seed 1: without the redraw a few start within
+    // 5 cm of the obstacle (episode 785 in contact), with it none.
+    let closest = |min_start_clearance_m: f64| {
+        let cfg = EnvConfig {
+            min_start_clearance_m,
+            ..EnvConfig::default()
+        };
+        (0..2000)
+            .map(|k| {
+                let e = Env::new(
+                    cfg.clone(),
+                    Params::default(),
+                    RewardStage::Two,
+                    episode_seed(1, k),
+                );
+                start_clearance_m(e.world())
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    assert!(
+        closest(0.0) <= 0.0,
+        "the unchecked draw has a start in contact"
+    );
+    let c = closest(EnvConfig::default().min_start_clearance_m);
+    assert!(c >= 0.05, "closest start {c} m");
 }

@@ -162,6 +162,41 @@ fn noise_on_the_teachers_velocities_is_seeded_and_changes_the_run() {
 }
 
 #[test]
+fn noise_on_the_policys_velocities_is_seeded_and_changes_the_run() {
+    // Episodes of 1 s, the policy driving every one after the first (teacher_share 0).
+    let mut cfg = TrainConfig {
+        max_updates: 40,
+        imitation_updates: 40,
+        eval_every_updates: 1000,
+        teacher_share: 0.0,
+        teacher_share_final: 0.0,
+        ..tiny(1)
+    };
+    cfg.env.max_episode_s = 1.0;
+    let run = |cfg: &TrainConfig, noise: f64| {
+        let mut t = Trainer::new(
+            TrainConfig {
+                policy_noise_mps: noise,
+                ..cfg.clone()
+            },
+            Params::default(),
+        );
+        t.run(|_| {}, |_, _| {});
+        t.weights()
+    };
+    let (a, b, clean) = (run(&cfg, 0.04), run(&cfg, 0.04), run(&cfg, 0.0));
+    assert!(a == b, "two runs of one seed differ");
+    assert!(a != clean, "the noise changed nothing");
+    // The teacher drives every episode: the policy's noise has nothing to act on.
+    cfg.teacher_share = 1.0;
+    cfg.teacher_share_final = 1.0;
+    assert!(
+        run(&cfg, 0.04) == run(&cfg, 0.0),
+        "the policy's noise reached the teacher's episodes"
+    );
+}
+
+#[test]
 fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
     let mut trained = tiny(2);
     let next = TrainConfig {
@@ -173,6 +208,7 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         start_label_weight: 2.0,
         start_label_decisions: 7,
         export_last: true,
+        policy_noise_mps: 0.02,
         failure_replays: 3,
         average_from_updates: 50,
         average_every_updates: 7,
@@ -190,8 +226,12 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         (99, 1e-5, 3.0)
     );
     assert_eq!(
-        (trained.over_label_weight, trained.teacher_noise_mps),
-        (4.0, 0.04)
+        (
+            trained.over_label_weight,
+            trained.teacher_noise_mps,
+            trained.policy_noise_mps
+        ),
+        (4.0, 0.04, 0.02)
     );
     assert_eq!(
         (trained.start_label_weight, trained.start_label_decisions),
@@ -235,6 +275,12 @@ fn a_negative_label_weight_or_teacher_noise_is_refused() {
     };
     let err = noise.validate().unwrap_err();
     assert_eq!(err.field(), Some("teacher_noise_mps"), "{err}");
+    let noise = TrainConfig {
+        policy_noise_mps: -0.01,
+        ..tiny(2)
+    };
+    let err = noise.validate().unwrap_err();
+    assert_eq!(err.field(), Some("policy_noise_mps"), "{err}");
     let average = TrainConfig {
         average_from_updates: 10,
         ..tiny(2)
