@@ -138,6 +138,19 @@ impl Actor {
         (a, logp, mean_action)
     }
 
+    /// Makes the log-std head a constant `log_std` (zero weights): the behaviour cloning trains
+    /// the mean alone and leaves this head as initialised, a standard deviation near 1 before
+    /// the tanh, which turns an imitated policy's SAC episodes into noise.
+    pub fn set_constant_log_std(&mut self, log_std: f32, device: &Device) -> Result<(), String> {
+        let d = dense(&self.log_std);
+        let constant = Dense {
+            w: vec![0.0; d.w.len()],
+            b: vec![log_std; d.b.len()],
+            ..d
+        };
+        load_dense(&mut self.log_std, &constant, device)
+    }
+
     /// The deterministic action `tanh(mean)` in [-1, 1].
     pub fn deterministic(&self, x: Tensor<2>) -> Tensor<2> {
         self.forward(x).0.tanh()

@@ -272,6 +272,11 @@ pub struct Sac {
     /// with demonstrations, as in Nair et al. 2018 and TD3+BC, Fujimoto and Gu 2021); 0: plain
     /// SAC.
     pub bc_weight: f32,
+    /// Whether [`Sac::update`] steps the policy and the temperature too (else the critics and
+    /// their targets alone: a critic warm-up before fine-tuning a policy that was imitated).
+    pub train_actor: bool,
+    /// The policy's Adam learning rate in [`Sac::update`] (`None`: `SacConfig::lr`).
+    pub actor_lr: Option<f64>,
 }
 
 impl Sac {
@@ -302,6 +307,8 @@ impl Sac {
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5AC),
             updates: 0,
             bc_weight: 0.0,
+            train_actor: true,
+            actor_lr: None,
         }
     }
 
@@ -435,6 +442,18 @@ impl Sac {
         let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
         self.critics = self.critic_opt.step(cfg.lr, self.critics.clone(), grads);
 
+        if !self.train_actor {
+            let online = self.critics.layers();
+            polyak(&mut self.target.layers_mut(), &online, cfg.tau);
+            self.updates += 1;
+            return UpdateStats {
+                critic_loss: critic_loss_v,
+                alpha: self.alpha(),
+                q_mean,
+                ..UpdateStats::default()
+            };
+        }
+
         // Policy, against the updated critics held constant.
         let eps = tensor2(self.gaussian(n), n, ACTION_DIM, &dev);
         let (a_new, logp, mean_action) = self.actor.sample_with_mean(s.clone(), eps);
@@ -454,7 +473,8 @@ impl Sac {
         }
         let log_prob = to_vec(logp.without_autodiff().mean())[0];
         let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-        self.actor = self.actor_opt.step(cfg.lr, self.actor.clone(), grads);
+        let actor_lr = self.actor_lr.unwrap_or(cfg.lr);
+        self.actor = self.actor_opt.step(actor_lr, self.actor.clone(), grads);
 
         // Temperature: J(log alpha) = -log alpha * (log pi + target entropy).
         let g = -(f64::from(log_prob) + f64::from(cfg.target_entropy));

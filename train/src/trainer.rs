@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use cdpr_policy::{Dense, PolicyWeights};
-use cdpr_proto::error::{check_non_negative, check_positive};
+use cdpr_proto::error::{check_non_negative, check_positive, check_range};
 use cdpr_proto::params::Params;
 use cdpr_sim::oac::{ACTION_DIM, OacState, RewardStage, STATE_DIM};
 use serde::{Deserialize, Serialize};
@@ -141,6 +141,19 @@ pub struct TrainConfig {
     pub average_from_updates: u64,
     /// Updates between two policies taken into the average.
     pub average_every_updates: u64,
+    /// SAC after an imitation: its first this many updates train the critics (and their
+    /// targets) alone, the policy and the temperature held, so that fresh critics first learn
+    /// the imitated policy's values before their gradient moves it (a critic warm-up, as in
+    /// the fine-tuning of pretrained policies). 0: none.
+    pub critic_warmup_updates: u64,
+    /// The policy's Adam learning rate in SAC's updates (0: `sac.lr`): a policy annealed to a
+    /// small imitation learning rate is fine-tuned at a rate near that one rather than jolted
+    /// at 3e-4.
+    pub sac_actor_lr: f64,
+    /// At the first SAC update the policy's log-std head becomes this constant (then trained
+    /// as usual), where the imitation left it untrained (`Actor::set_constant_log_std`); e.g. -3:
+    /// a standard deviation of 0.05 before the tanh, 0.01 m/s. None: as it is.
+    pub sac_start_log_std: Option<f64>,
     /// Weight of the behaviour-cloning term at the start.
     pub bc_weight: f64,
     /// Its weight after `teacher_decay_updates` (linear in between).
@@ -194,6 +207,9 @@ impl Default for TrainConfig {
             average_every_updates: 1_000,
             teacher_noise_mps: 0.0,
             policy_noise_mps: 0.0,
+            critic_warmup_updates: 0,
+            sac_actor_lr: 0.0,
+            sac_start_log_std: None,
             bc_weight: 10.0,
             bc_weight_final: 2.0,
             env: EnvConfig::default(),
@@ -211,6 +227,10 @@ impl TrainConfig {
         check_positive("start_label_weight", self.start_label_weight)?;
         check_non_negative("teacher_noise_mps", self.teacher_noise_mps)?;
         check_non_negative("policy_noise_mps", self.policy_noise_mps)?;
+        check_non_negative("sac_actor_lr", self.sac_actor_lr)?;
+        if let Some(v) = self.sac_start_log_std {
+            check_range("sac_start_log_std", v, -20.0, 2.0)?;
+        }
         if self.average_from_updates > 0 {
             if !self.export_last {
                 return Err(cdpr_proto::ConfigError::Invalid {
@@ -242,6 +262,9 @@ impl TrainConfig {
         self.average_every_updates = next.average_every_updates;
         self.teacher_noise_mps = next.teacher_noise_mps;
         self.policy_noise_mps = next.policy_noise_mps;
+        self.critic_warmup_updates = next.critic_warmup_updates;
+        self.sac_actor_lr = next.sac_actor_lr;
+        self.sac_start_log_std = next.sac_start_log_std;
         self.bc_weight = next.bc_weight;
         self.bc_weight_final = next.bc_weight_final;
         self.deploy = next.deploy.clone();
@@ -997,6 +1020,16 @@ impl Trainer {
                 for _ in 0..self.cfg.updates_per_step {
                     let t0 = Instant::now();
                     self.sac.bc_weight = self.bc_weight_now() as f32;
+                    if let (0, Some(v)) = (self.sac.updates, self.cfg.sac_start_log_std) {
+                        let dev = self.sac.device().clone();
+                        self.sac
+                            .actor
+                            .set_constant_log_std(v as f32, &dev)
+                            .expect("the actor's own head has its shape");
+                    }
+                    self.sac.train_actor = self.sac.updates >= self.cfg.critic_warmup_updates;
+                    self.sac.actor_lr =
+                        (self.cfg.sac_actor_lr > 0.0).then_some(self.cfg.sac_actor_lr);
                     let st = self.sac.update(&self.replay);
                     self.update_ms.push(t0.elapsed().as_secs_f32() * 1e3);
                     self.losses_finite &= st.finite();

@@ -209,6 +209,9 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         start_label_decisions: 7,
         export_last: true,
         policy_noise_mps: 0.02,
+        critic_warmup_updates: 11,
+        sac_actor_lr: 2e-5,
+        sac_start_log_std: Some(-2.5),
         failure_replays: 3,
         average_from_updates: 50,
         average_every_updates: 7,
@@ -245,6 +248,14 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
             trained.average_every_updates
         ),
         (3, 50, 7)
+    );
+    assert_eq!(
+        (
+            trained.critic_warmup_updates,
+            trained.sac_actor_lr,
+            trained.sac_start_log_std
+        ),
+        (11, 2e-5, Some(-2.5))
     );
     // What was trained with stays.
     assert_eq!((trained.seed, trained.envs), (tiny(2).seed, tiny(2).envs));
@@ -507,4 +518,57 @@ fn failed_episodes_of_the_policy_are_stored_again_and_the_teachers_are_not() {
         "the teacher's episodes are not replayed"
     );
     assert_eq!(t.replay_len() as u64, summary.transitions);
+}
+
+#[test]
+fn the_critic_warm_up_holds_the_policy_and_its_log_std_starts_as_set() {
+    // 20 imitation updates, then 40 SAC updates (stage 2 from the start).
+    let cfg = TrainConfig {
+        stages: 1,
+        max_updates: 60,
+        imitation_updates: 20,
+        eval_every_updates: 1000,
+        deploy: DeployConfig {
+            every_updates: 0,
+            ..DeployConfig::default()
+        },
+        ..tiny(1)
+    };
+    let run = |cfg: TrainConfig| {
+        let mut t = Trainer::new(cfg, Params::default());
+        let mut last = None;
+        t.run(|_| {}, |ck, _| last = Some(ck.clone()));
+        (t.weights(), last.unwrap())
+    };
+    let (imitated, _) = run(TrainConfig {
+        max_updates: 20,
+        ..cfg.clone()
+    });
+    let (held, ck) = run(TrainConfig {
+        critic_warmup_updates: 40,
+        sac_start_log_std: Some(-3.0),
+        ..cfg.clone()
+    });
+    assert!(held == imitated, "the warm-up moved the policy");
+    assert_eq!(ck.updates, 40, "the critics were updated");
+    let log_std = ck.actor.last().unwrap();
+    assert!(log_std.w.iter().all(|w| *w == 0.0), "a constant head");
+    assert!(log_std.b.iter().all(|b| *b == -3.0), "{:?}", log_std.b);
+    let (trained, ck) = run(TrainConfig {
+        critic_warmup_updates: 10,
+        sac_start_log_std: Some(-3.0),
+        sac_actor_lr: 1e-5,
+        ..cfg
+    });
+    assert!(trained != imitated, "after the warm-up SAC trains the policy");
+    assert!(
+        ck.actor.last().unwrap().b.iter().any(|b| *b != -3.0),
+        "the log-std head trains after the warm-up"
+    );
+    let bad = TrainConfig {
+        sac_start_log_std: Some(5.0),
+        ..tiny(1)
+    };
+    let err = bad.validate().unwrap_err();
+    assert_eq!(err.field(), Some("sac_start_log_std"), "{err}");
 }
