@@ -112,8 +112,9 @@ path = [{ t_s = 0.0, xy = [2.2, 0.4] }, { t_s = 8.0, xy = [1.3, 1.25] }]
 /// Twenty random scenarios like the paper's experiments (a straight path at 0.06 m/s, an
 /// obstacle of the training ranges that stops on it, half of them moving in first) through the
 /// full coordinator: the policy trained with rollouts inside the coordinator reaches the goal
-/// without contact in nearly all of them (measured: 20 of 20 with this seed; 95 of 100 with
-/// seed 2027, the same as its teacher), clearly more than the APF (13 of 20).
+/// without contact in nearly all of them (measured for the session-10 policy: 20 of 20 with
+/// this seed; 92 of 100 with seed 2027 and 96 with 2028, its teacher 95 with 2027), clearly
+/// more than the APF (13 of 20).
 #[test]
 fn sac_avoids_random_obstacles_inside_the_coordinator() {
     let params = Params::default();

@@ -560,7 +560,10 @@ fn the_critic_warm_up_holds_the_policy_and_its_log_std_starts_as_set() {
         sac_actor_lr: 1e-5,
         ..cfg
     });
-    assert!(trained != imitated, "after the warm-up SAC trains the policy");
+    assert!(
+        trained != imitated,
+        "after the warm-up SAC trains the policy"
+    );
     assert!(
         ck.actor.last().unwrap().b.iter().any(|b| *b != -3.0),
         "the log-std head trains after the warm-up"
