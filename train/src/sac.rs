@@ -405,6 +405,45 @@ impl Sac {
         v
     }
 
+    /// The policy's step against the critics just updated (held constant), with the
+    /// behaviour-cloning term, and the temperature's. Returns the policy loss, the
+    /// behaviour-cloning loss and the mean log-probability.
+    fn actor_step(
+        &mut self,
+        s: Tensor<2>,
+        alpha: f32,
+        teacher: Vec<f32>,
+        teacher_w: Vec<f32>,
+        dev: &Device,
+    ) -> (f32, f32, f32) {
+        let n = s.dims()[0];
+        let eps = tensor2(self.gaussian(n), n, ACTION_DIM, dev);
+        let (a_new, logp, mean_action) = self.actor.sample_with_mean(s.clone(), eps);
+        let frozen = self.critics.valid();
+        let q_pi = frozen
+            .q1
+            .forward(s.clone(), a_new.clone())
+            .min_pair(frozen.q2.forward(s, a_new));
+        let mut actor_loss = logp.clone().mul_scalar(alpha).sub(q_pi).mean();
+        let actor_loss_v = to_vec(actor_loss.clone())[0];
+        let mut bc_loss_v = 0.0;
+        if let Some(bc) = bc_loss(mean_action, teacher, teacher_w, dev) {
+            bc_loss_v = to_vec(bc.clone())[0];
+            if self.bc_weight > 0.0 {
+                actor_loss = actor_loss.add(bc.mul_scalar(self.bc_weight));
+            }
+        }
+        let log_prob = to_vec(logp.without_autodiff().mean())[0];
+        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+        let actor_lr = self.actor_lr.unwrap_or(self.cfg.lr);
+        self.actor = self.actor_opt.step(actor_lr, self.actor.clone(), grads);
+
+        // Temperature: J(log alpha) = -log alpha * (log pi + target entropy).
+        let g = -(f64::from(log_prob) + f64::from(self.cfg.target_entropy));
+        self.log_alpha += self.alpha_opt.step(g, self.cfg.alpha_lr);
+        (actor_loss_v, bc_loss_v, log_prob)
+    }
+
     fn update_on(&mut self, b: Batch) -> UpdateStats {
         let n = b.n;
         let cfg = self.cfg.clone();
@@ -442,43 +481,12 @@ impl Sac {
         let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
         self.critics = self.critic_opt.step(cfg.lr, self.critics.clone(), grads);
 
-        if !self.train_actor {
-            let online = self.critics.layers();
-            polyak(&mut self.target.layers_mut(), &online, cfg.tau);
-            self.updates += 1;
-            return UpdateStats {
-                critic_loss: critic_loss_v,
-                alpha: self.alpha(),
-                q_mean,
-                ..UpdateStats::default()
-            };
-        }
-
-        // Policy, against the updated critics held constant.
-        let eps = tensor2(self.gaussian(n), n, ACTION_DIM, &dev);
-        let (a_new, logp, mean_action) = self.actor.sample_with_mean(s.clone(), eps);
-        let frozen = self.critics.valid();
-        let q_pi = frozen
-            .q1
-            .forward(s.clone(), a_new.clone())
-            .min_pair(frozen.q2.forward(s, a_new));
-        let mut actor_loss = logp.clone().mul_scalar(alpha).sub(q_pi).mean();
-        let actor_loss_v = to_vec(actor_loss.clone())[0];
-        let mut bc_loss_v = 0.0;
-        if let Some(bc) = bc_loss(mean_action, b.teacher, b.teacher_w, &dev) {
-            bc_loss_v = to_vec(bc.clone())[0];
-            if self.bc_weight > 0.0 {
-                actor_loss = actor_loss.add(bc.mul_scalar(self.bc_weight));
-            }
-        }
-        let log_prob = to_vec(logp.without_autodiff().mean())[0];
-        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-        let actor_lr = self.actor_lr.unwrap_or(cfg.lr);
-        self.actor = self.actor_opt.step(actor_lr, self.actor.clone(), grads);
-
-        // Temperature: J(log alpha) = -log alpha * (log pi + target entropy).
-        let g = -(f64::from(log_prob) + f64::from(cfg.target_entropy));
-        self.log_alpha += self.alpha_opt.step(g, cfg.alpha_lr);
+        // Policy and temperature (held during a critic warm-up).
+        let (actor_loss_v, bc_loss_v, log_prob) = if self.train_actor {
+            self.actor_step(s, alpha, b.teacher, b.teacher_w, &dev)
+        } else {
+            (0.0, 0.0, 0.0)
+        };
 
         // Targets.
         let online = self.critics.layers();

@@ -575,7 +575,13 @@ impl Trainer {
         t.evals = ck.evals.clone();
         t.best = ck.best;
         t.best_weights = Some(t.weights());
-        if let Some(a) = &ck.average {
+        // A phase that turns averaging off drops an average begun before (it would otherwise
+        // become the policy at the end).
+        if let Some(a) = ck
+            .average
+            .as_ref()
+            .filter(|_| t.cfg.average_from_updates > 0)
+        {
             if !a.has_shape_of(&t.actor_layers()) {
                 return Err(
                     "the checkpoint's weight average has another shape than its policy".into(),

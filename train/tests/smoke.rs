@@ -427,6 +427,15 @@ fn a_resumed_run_goes_on_with_its_average() {
         "{lines:?}"
     );
 
+    // A phase with averaging off drops it: the run ends with its last policy.
+    let mut off = ck.clone();
+    off.config.average_from_updates = 0;
+    let mut r = Trainer::resume(&off, Params::default()).unwrap();
+    assert_eq!(r.average(), None);
+    let mut lines = Vec::new();
+    r.run(|l| lines.push(l.to_string()), |_, _| {});
+    assert!(lines.iter().any(|l| l.contains("(the last)")), "{lines:?}");
+
     // An average of another shape than the policy is refused.
     let mut bad = ck.clone();
     bad.average.as_mut().unwrap().layers.pop();
