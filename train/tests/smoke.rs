@@ -265,6 +265,13 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
     assert_eq!(trained.detour, other.detour);
 }
 
+/// `cfg`'s validation error, checked to name `field`.
+fn refused(cfg: TrainConfig, field: &str) -> cdpr_proto::ConfigError {
+    let err = cfg.validate().unwrap_err();
+    assert_eq!(err.field(), Some(field), "{err}");
+    err
+}
+
 #[test]
 fn a_negative_label_weight_or_teacher_noise_is_refused() {
     assert!(tiny(2).validate().is_ok());
@@ -272,32 +279,27 @@ fn a_negative_label_weight_or_teacher_noise_is_refused() {
         over_label_weight: -1.0,
         ..tiny(2)
     };
-    let err = weight.validate().unwrap_err();
-    assert_eq!(err.field(), Some("over_label_weight"), "{err}");
+    refused(weight, "over_label_weight");
     let start = TrainConfig {
         start_label_weight: 0.0,
         ..tiny(2)
     };
-    let err = start.validate().unwrap_err();
-    assert_eq!(err.field(), Some("start_label_weight"), "{err}");
+    refused(start, "start_label_weight");
     let noise = TrainConfig {
         teacher_noise_mps: f64::NAN,
         ..tiny(2)
     };
-    let err = noise.validate().unwrap_err();
-    assert_eq!(err.field(), Some("teacher_noise_mps"), "{err}");
+    refused(noise, "teacher_noise_mps");
     let noise = TrainConfig {
         policy_noise_mps: -0.01,
         ..tiny(2)
     };
-    let err = noise.validate().unwrap_err();
-    assert_eq!(err.field(), Some("policy_noise_mps"), "{err}");
+    refused(noise, "policy_noise_mps");
     let average = TrainConfig {
         average_from_updates: 10,
         ..tiny(2)
     };
-    let err = average.validate().unwrap_err();
-    assert_eq!(err.field(), Some("average_from_updates"), "{err}");
+    let err = refused(average, "average_from_updates");
     assert!(err.to_string().contains("export_last"), "{err}");
     let every = TrainConfig {
         average_from_updates: 10,
@@ -305,8 +307,7 @@ fn a_negative_label_weight_or_teacher_noise_is_refused() {
         export_last: true,
         ..tiny(2)
     };
-    let err = every.validate().unwrap_err();
-    assert_eq!(err.field(), Some("average_every_updates"), "{err}");
+    refused(every, "average_every_updates");
 }
 
 fn layer(w: &[f32], b: &[f32]) -> Dense {
@@ -581,6 +582,5 @@ fn the_critic_warm_up_holds_the_policy_and_its_log_std_starts_as_set() {
         sac_start_log_std: Some(5.0),
         ..tiny(1)
     };
-    let err = bad.validate().unwrap_err();
-    assert_eq!(err.field(), Some("sac_start_log_std"), "{err}");
+    refused(bad, "sac_start_log_std");
 }
