@@ -140,21 +140,23 @@ fn the_same_seed_trains_the_same_network() {
     assert!(a.weights() == b.weights(), "two runs of one seed differ");
 }
 
+/// The policy at the end of a run of `cfg`.
+fn weights_after(cfg: TrainConfig) -> cdpr_policy::PolicyWeights {
+    let mut t = Trainer::new(cfg, Params::default());
+    t.run(|_| {}, |_, _| {});
+    t.weights()
+}
+
 #[test]
 fn noise_on_the_teachers_velocities_is_seeded_and_changes_the_run() {
     let mut cfg = tiny(1);
     cfg.max_updates = 10;
     cfg.eval_every_updates = 1000;
     let run = |noise: f64| {
-        let mut t = Trainer::new(
-            TrainConfig {
-                teacher_noise_mps: noise,
-                ..cfg.clone()
-            },
-            Params::default(),
-        );
-        t.run(|_| {}, |_, _| {});
-        t.weights()
+        weights_after(TrainConfig {
+            teacher_noise_mps: noise,
+            ..cfg.clone()
+        })
     };
     let (a, b, clean) = (run(0.04), run(0.04), run(0.0));
     assert!(a == b, "two runs of one seed differ");
@@ -174,15 +176,10 @@ fn noise_on_the_policys_velocities_is_seeded_and_changes_the_run() {
     };
     cfg.env.max_episode_s = 1.0;
     let run = |cfg: &TrainConfig, noise: f64| {
-        let mut t = Trainer::new(
-            TrainConfig {
-                policy_noise_mps: noise,
-                ..cfg.clone()
-            },
-            Params::default(),
-        );
-        t.run(|_| {}, |_, _| {});
-        t.weights()
+        weights_after(TrainConfig {
+            policy_noise_mps: noise,
+            ..cfg.clone()
+        })
     };
     let (a, b, clean) = (run(&cfg, 0.04), run(&cfg, 0.04), run(&cfg, 0.0));
     assert!(a == b, "two runs of one seed differ");
