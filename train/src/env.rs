@@ -401,12 +401,12 @@ impl Env {
 
     /// Starts the next episode of this environment's stream.
     pub fn reset(&mut self) {
-        self.layout = Self::draw_clear(&self.cfg, &self.base_params, &mut self.rng).0;
+        (self.layout, self.world) = Self::draw_clear(&self.cfg, &self.base_params, &mut self.rng);
         self.restart();
     }
 
+    /// Starts the episode of the layout and the world just drawn.
     fn restart(&mut self) {
-        self.world = Self::world_for(&self.base_params, &self.layout);
         // The target at the height the MP hangs at from the start formation.
         self.layout.target.z = self.world.platform().p.z;
         self.prev_action = [0.0; ACTION_DIM];
