@@ -154,6 +154,15 @@ pub struct TrainConfig {
     /// as usual), where the imitation left it untrained (`Actor::set_constant_log_std`); e.g. -3:
     /// a standard deviation of 0.05 before the tanh, 0.01 m/s. None: as it is.
     pub sac_start_log_std: Option<f64>,
+    /// The policy's tanh range, as a multiple of the bases' speed limit: its output is
+    /// `action_scale_factor x v_max x tanh(mean)` per component, and each base's velocity is
+    /// then clamped to `v_max` (in the environment, the coordinator and the agents alike). At 1
+    /// a full-speed label along an axis sits at the tanh's asymptote, where the squared error's
+    /// gradient vanishes; at 1.25 the same label needs a tanh of 0.8. Measured (session 11,
+    /// `train/examples/label_saturation.rs`): the committed policy reaches 0.94 of the label
+    /// components within 3% of `v_max`, 0.96 at 1.25 or 1.5, but its base speeds stay 0.96 of
+    /// the full-speed labels either way and its success fell, so the default stays 1.
+    pub action_scale_factor: f64,
     /// Weight of the behaviour-cloning term at the start.
     pub bc_weight: f64,
     /// Its weight after `teacher_decay_updates` (linear in between).
@@ -210,6 +219,7 @@ impl Default for TrainConfig {
             critic_warmup_updates: 0,
             sac_actor_lr: 0.0,
             sac_start_log_std: None,
+            action_scale_factor: 1.0,
             bc_weight: 10.0,
             bc_weight_final: 2.0,
             env: EnvConfig::default(),
@@ -228,6 +238,7 @@ impl TrainConfig {
         check_non_negative("teacher_noise_mps", self.teacher_noise_mps)?;
         check_non_negative("policy_noise_mps", self.policy_noise_mps)?;
         check_non_negative("sac_actor_lr", self.sac_actor_lr)?;
+        check_range("action_scale_factor", self.action_scale_factor, 1.0, 2.0)?;
         if let Some(v) = self.sac_start_log_std {
             check_range("sac_start_log_std", v, -20.0, 2.0)?;
         }
@@ -265,6 +276,7 @@ impl TrainConfig {
         self.critic_warmup_updates = next.critic_warmup_updates;
         self.sac_actor_lr = next.sac_actor_lr;
         self.sac_start_log_std = next.sac_start_log_std;
+        self.action_scale_factor = next.action_scale_factor;
         self.bc_weight = next.bc_weight;
         self.bc_weight_final = next.bc_weight_final;
         self.deploy = next.deploy.clone();
@@ -601,7 +613,12 @@ impl Trainer {
     pub fn weights(&self) -> PolicyWeights {
         self.sac
             .actor
-            .to_weights(&self.sac.normaliser, self.params.robot.v_max_mps as f32)
+            .to_weights(&self.sac.normaliser, self.action_scale_mps())
+    }
+
+    /// The policy's output per unit of its tanh, m/s (`TrainConfig::action_scale_factor`).
+    pub fn action_scale_mps(&self) -> f32 {
+        (self.params.robot.v_max_mps * self.cfg.action_scale_factor) as f32
     }
 
     /// The best policy evaluated so far (or the current one).
@@ -695,7 +712,7 @@ impl Trainer {
 
     /// Evaluates the deterministic policy on the run's evaluation seeds.
     pub fn evaluate(&mut self) -> EvalReport {
-        let scale = self.params.robot.v_max_mps as f32;
+        let scale = self.action_scale_mps();
         let mut ctrl = PolicyController {
             policy: BurnPolicy {
                 sac: &mut self.sac,
@@ -803,7 +820,7 @@ impl Trainer {
             self.obs = self.envs.iter_mut().map(|e| e.observe()).collect();
         }
         let x = self.sac.normalise(&self.obs);
-        let scale = self.params.robot.v_max_mps as f32;
+        let scale = self.action_scale_mps();
         let warming_up = self.replay.len() < self.cfg.warmup_transitions;
         let mut actions = if warming_up && self.teacher.is_none() {
             self.sac.random_actions(self.obs.len())
@@ -931,7 +948,7 @@ impl Trainer {
             Ok(r) => r,
             Err(e) => return Some(format!("deploy rollout failed: {e}")),
         };
-        let scale = self.params.robot.v_max_mps as f32;
+        let scale = self.action_scale_mps();
         let states: Vec<[f32; STATE_DIM]> = labels.iter().map(|(s, _)| *s).collect();
         for (s, (raw, label)) in self.sac.normalise(&states).into_iter().zip(&labels) {
             let l = unit_action(*label, scale);

@@ -213,6 +213,7 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         average_from_updates: 50,
         average_every_updates: 7,
         teacher_noise_mps: 0.04,
+        action_scale_factor: 1.25,
         bc_weight: 3.0,
         ..trained.clone()
     };
@@ -254,6 +255,7 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         ),
         (11, 2e-5, Some(-2.5))
     );
+    assert_eq!(trained.action_scale_factor, 1.25);
     // What was trained with stays.
     assert_eq!((trained.seed, trained.envs), (tiny(2).seed, tiny(2).envs));
     let mut other = next.clone();
@@ -305,6 +307,38 @@ fn a_negative_label_weight_or_teacher_noise_is_refused() {
         ..tiny(2)
     };
     refused(every, "average_every_updates");
+    for factor in [0.9, 2.5, f64::NAN] {
+        let scale = TrainConfig {
+            action_scale_factor: factor,
+            ..tiny(2)
+        };
+        refused(scale, "action_scale_factor");
+    }
+}
+
+#[test]
+fn a_wider_tanh_range_scales_the_exported_policy_and_its_commands_stay_clamped() {
+    let v_max = Params::default().robot.v_max_mps;
+    let fresh = |factor: f64| {
+        let cfg = TrainConfig {
+            action_scale_factor: factor,
+            ..tiny(1)
+        };
+        Trainer::new(cfg, Params::default()).weights()
+    };
+    let (plain, wide) = (fresh(1.0), fresh(1.5));
+    assert_eq!(plain.action_scale_mps, v_max as f32);
+    assert_eq!(wide.action_scale_mps, (1.5 * v_max) as f32);
+    // One seed, one initial network (the scale only multiplies its tanh): the outputs are 1.5
+    // times the plain ones, and what reaches a base is still clamped to the limit.
+    let state = [0.3f32; cdpr_sim::oac::STATE_DIM];
+    let (a, b) = (plain.forward(&state), wide.forward(&state));
+    for (x, y) in a.iter().zip(&b) {
+        assert!((1.5 * x - y).abs() < 1e-5, "{x} {y}");
+    }
+    let saturated = [1.5 * v_max as f32; 8];
+    let v = cdpr_coordinator::avoidance::velocities_of(&saturated, v_max).unwrap();
+    assert!(v.iter().all(|v| (v.length() - v_max).abs() < 1e-9), "{v:?}");
 }
 
 fn layer(w: &[f32], b: &[f32]) -> Dense {
