@@ -11,6 +11,33 @@ use cdpr_proto::params::Params;
 use cdpr_sim::oac::{OacState, RewardStage};
 use cdpr_train::env::{Env, EnvConfig, episode_seed};
 
+/// Bin edges of |label| / v_max.
+const EDGES: [f32; 7] = [0.0, 0.25, 0.5, 0.75, 0.9, 0.97, 1.01];
+
+/// Ratios student / label summed per bin of the label's size (labels below 5% of v_max are
+/// left out: their ratio means nothing).
+#[derive(Default)]
+struct Bins {
+    count: [u64; EDGES.len() - 1],
+    sum: [f64; EDGES.len() - 1],
+}
+
+impl Bins {
+    fn add(&mut self, u: f32, ratio: f32) {
+        if u < 0.05 {
+            return;
+        }
+        if let Some(b) = EDGES.windows(2).position(|w| u >= w[0] && u < w[1]) {
+            self.count[b] += 1;
+            self.sum[b] += f64::from(ratio);
+        }
+    }
+
+    fn mean(&self, b: usize) -> f64 {
+        self.sum[b] / self.count[b].max(1) as f64
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let seed: u64 = args[1].parse()?;
@@ -24,11 +51,8 @@ fn main() -> anyhow::Result<()> {
         ..DetourConfig::default()
     };
     let det = Detour::new(cfg, &params.robot);
-    let bins = [0.0f32, 0.25, 0.5, 0.75, 0.9, 0.97, 1.01];
-    let mut count = vec![0u64; bins.len() - 1];
-    let mut ratio = vec![0f64; bins.len() - 1];
-    let mut speed_count = vec![0u64; bins.len() - 1];
-    let mut speed_ratio = vec![0f64; bins.len() - 1];
+    let mut components = Bins::default();
+    let mut speeds = Bins::default();
     for k in 0..episodes {
         let mut env = Env::new(
             EnvConfig::default(),
@@ -42,40 +66,32 @@ fn main() -> anyhow::Result<()> {
             let label = to_action(&det.velocities(&state)).map(|x| x as f32);
             let a = student.act(&o)?;
             for j in 0..8 {
-                let u = label[j].abs() / v_max;
-                if u < 0.05 {
-                    continue;
-                }
-                let b = bins.windows(2).position(|w| u >= w[0] && u < w[1]).unwrap();
-                count[b] += 1;
-                ratio[b] += f64::from(a[j] * label[j].signum() / label[j].abs());
+                // The student's component along the label's sign, per unit of the label.
+                components.add(
+                    label[j].abs() / v_max,
+                    a[j] * label[j].signum() / label[j].abs(),
+                );
             }
             for i in 0..NUM_BASES {
                 let l = label[2 * i].hypot(label[2 * i + 1]);
-                let s = a[2 * i].hypot(a[2 * i + 1]);
-                let u = l / v_max;
-                if u < 0.05 {
-                    continue;
-                }
-                let b = bins.windows(2).position(|w| u >= w[0] && u < w[1]).unwrap();
-                speed_count[b] += 1;
-                speed_ratio[b] += f64::from(s.min(v_max) / l);
+                let s = a[2 * i].hypot(a[2 * i + 1]).min(v_max);
+                speeds.add(l / v_max, s / l);
             }
             if env.step(&a).outcome.done() {
                 break;
             }
         }
     }
-    let total: u64 = count.iter().sum();
-    for b in 0..count.len() {
+    let total: u64 = components.count.iter().sum();
+    for b in 0..EDGES.len() - 1 {
         println!(
             "|label|/v_max {:.2}-{:.2}: components {:5.1}% student/label {:.3} | base speeds {:6} ratio {:.3}",
-            bins[b],
-            bins[b + 1],
-            100.0 * count[b] as f64 / total as f64,
-            ratio[b] / count[b].max(1) as f64,
-            speed_count[b],
-            speed_ratio[b] / speed_count[b].max(1) as f64
+            EDGES[b],
+            EDGES[b + 1],
+            100.0 * components.count[b] as f64 / total as f64,
+            components.mean(b),
+            speeds.count[b],
+            speeds.mean(b)
         );
     }
     Ok(())
