@@ -203,9 +203,27 @@ impl UpdateStats {
     }
 }
 
+/// Each base's velocity (a pair of columns of [n, 8]) clamped to norm `r`, as the environment,
+/// the coordinator and the agents clamp a command (`clamp_norm`), differentiably:
+/// `v min(1, r / |v|)`. Where the clamp acts the gradient keeps the direction only.
+pub fn clamp_bases(a: Tensor<2>, r: f32) -> Tensor<2> {
+    let [n, d] = a.dims();
+    let v = a.reshape([n, d / 2, 2]);
+    let norm = v.clone().square().sum_dim(2).add_scalar(1e-12).sqrt();
+    let k = norm.recip().mul_scalar(r).clamp_max(1.0);
+    v.mul(k.repeat_dim(2, 2)).reshape([n, d])
+}
+
 /// The behaviour-cloning loss: `mean(w ||action - teacher||^2)` over the labelled rows of a
-/// batch (`teacher` row-major [n, 8], `w` 1 or 0 per row); `None` without a label.
-fn bc_loss(action: Tensor<2>, teacher: Vec<f32>, w: Vec<f32>, dev: &Device) -> Option<Tensor<1>> {
+/// batch (`teacher` row-major [n, 8], `w` 1 or 0 per row); `None` without a label. With
+/// `clamp`, each base's action is first clamped to that norm ([`clamp_bases`]).
+fn bc_loss(
+    action: Tensor<2>,
+    teacher: Vec<f32>,
+    w: Vec<f32>,
+    clamp: Option<f32>,
+    dev: &Device,
+) -> Option<Tensor<1>> {
     let labelled: f32 = w.iter().sum();
     if labelled <= 0.0 {
         return None;
@@ -213,6 +231,10 @@ fn bc_loss(action: Tensor<2>, teacher: Vec<f32>, w: Vec<f32>, dev: &Device) -> O
     let n = w.len();
     let teacher = tensor2(teacher, n, ACTION_DIM, dev);
     let w = tensor2(w, n, 1, dev);
+    let action = match clamp {
+        Some(r) => clamp_bases(action, r),
+        None => action,
+    };
     Some(
         action
             .sub(teacher)
@@ -277,6 +299,11 @@ pub struct Sac {
     pub train_actor: bool,
     /// The policy's Adam learning rate in [`Sac::update`] (`None`: `SacConfig::lr`).
     pub actor_lr: Option<f64>,
+    /// The behaviour-cloning loss compares each base's action clamped to this norm (in units
+    /// of the action's scale: the speed limit over the scale), what a base would receive, so
+    /// that a policy may overshoot a full-speed label along its direction at no cost. `None`:
+    /// the action as it is.
+    pub bc_clamp: Option<f32>,
 }
 
 impl Sac {
@@ -309,6 +336,7 @@ impl Sac {
             bc_weight: 0.0,
             train_actor: true,
             actor_lr: None,
+            bc_clamp: None,
         }
     }
 
@@ -396,7 +424,8 @@ impl Sac {
         let b = self.sample(replay);
         let dev = self.device.clone();
         let s = tensor2(b.s, b.n, STATE_DIM, &dev);
-        let Some(loss) = bc_loss(self.actor.deterministic(s), b.teacher, b.teacher_w, &dev) else {
+        let action = self.actor.deterministic(s);
+        let Some(loss) = bc_loss(action, b.teacher, b.teacher_w, self.bc_clamp, &dev) else {
             return 0.0;
         };
         let v = to_vec(loss.clone())[0];
@@ -427,7 +456,7 @@ impl Sac {
         let mut actor_loss = logp.clone().mul_scalar(alpha).sub(q_pi).mean();
         let actor_loss_v = to_vec(actor_loss.clone())[0];
         let mut bc_loss_v = 0.0;
-        if let Some(bc) = bc_loss(mean_action, teacher, teacher_w, dev) {
+        if let Some(bc) = bc_loss(mean_action, teacher, teacher_w, self.bc_clamp, dev) {
             bc_loss_v = to_vec(bc.clone())[0];
             if self.bc_weight > 0.0 {
                 actor_loss = actor_loss.add(bc.mul_scalar(self.bc_weight));
@@ -500,5 +529,57 @@ impl Sac {
             q_mean,
             bc_loss: bc_loss_v,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clamping_shortens_only_the_bases_that_are_too_fast() {
+        let dev = Device::flex();
+        let a = tensor2(
+            vec![0.3, 0.4, 0.1, 0.0, 0.0, -0.25, 0.0, 0.0],
+            1,
+            ACTION_DIM,
+            &dev,
+        );
+        let c = to_vec(clamp_bases(a, 0.25));
+        let want = [0.15, 0.2, 0.1, 0.0, 0.0, -0.25, 0.0, 0.0];
+        for (x, y) in c.iter().zip(want) {
+            assert!((x - y).abs() < 1e-6, "{c:?}");
+        }
+    }
+
+    #[test]
+    fn the_clamped_loss_lets_an_overshoot_along_a_full_speed_label_cost_nothing() {
+        let dev = Device::flex();
+        let label = vec![0.8, 0.0, 0.0, 0.8, 0.0, 0.0, 0.0, 0.0];
+        let long = || {
+            tensor2(
+                vec![0.9, 0.0, 0.0, 0.95, 0.0, 0.0, 0.0, 0.0],
+                1,
+                ACTION_DIM,
+                &dev,
+            )
+        };
+        let loss =
+            |clamp| to_vec(bc_loss(long(), label.clone(), vec![1.0], clamp, &dev).unwrap())[0];
+        assert!(loss(Some(0.8)) < 1e-10, "{}", loss(Some(0.8)));
+        assert!(
+            (loss(None) - (0.01 + 0.0225)).abs() < 1e-6,
+            "{}",
+            loss(None)
+        );
+        // Short of the label, the clamp changes nothing.
+        let short = tensor2(
+            vec![0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            1,
+            ACTION_DIM,
+            &dev,
+        );
+        let l = to_vec(bc_loss(short, label.clone(), vec![1.0], Some(0.8), &dev).unwrap())[0];
+        assert!((l - (0.09 + 0.64)).abs() < 1e-6, "{l}");
     }
 }

@@ -161,8 +161,15 @@ pub struct TrainConfig {
     /// gradient vanishes; at 1.25 the same label needs a tanh of 0.8. Measured (session 11,
     /// `train/examples/label_saturation.rs`): the committed policy reaches 0.94 of the label
     /// components within 3% of `v_max`, 0.96 at 1.25 or 1.5, but its base speeds stay 0.96 of
-    /// the full-speed labels either way and its success fell, so the default stays 1.
+    /// the full-speed labels either way, and 600,000 updates later the success is level with
+    /// the committed policy's (docs/LEARNING.md, session 11), so the default stays 1.
     pub action_scale_factor: f64,
+    /// The imitation's loss compares the velocities the bases would receive: each base's
+    /// output clamped to `v_max` before the squared error ([`crate::sac::clamp_bases`]). A
+    /// policy unsure of a full-speed label's direction then need not shorten its vector to
+    /// average the directions, it may overshoot and be clamped as in the environment. Useful
+    /// with `action_scale_factor` above 1 (at 1 an axis-aligned output cannot overshoot).
+    pub bc_clamped: bool,
     /// Weight of the behaviour-cloning term at the start.
     pub bc_weight: f64,
     /// Its weight after `teacher_decay_updates` (linear in between).
@@ -220,6 +227,7 @@ impl Default for TrainConfig {
             sac_actor_lr: 0.0,
             sac_start_log_std: None,
             action_scale_factor: 1.0,
+            bc_clamped: false,
             bc_weight: 10.0,
             bc_weight_final: 2.0,
             env: EnvConfig::default(),
@@ -277,6 +285,7 @@ impl TrainConfig {
         self.sac_actor_lr = next.sac_actor_lr;
         self.sac_start_log_std = next.sac_start_log_std;
         self.action_scale_factor = next.action_scale_factor;
+        self.bc_clamped = next.bc_clamped;
         self.bc_weight = next.bc_weight;
         self.bc_weight_final = next.bc_weight_final;
         self.deploy = next.deploy.clone();
@@ -614,6 +623,14 @@ impl Trainer {
         self.sac
             .actor
             .to_weights(&self.sac.normaliser, self.action_scale_mps())
+    }
+
+    /// The norm each base's action is clamped to in the imitation's loss, in units of the
+    /// action's scale (`TrainConfig::bc_clamped`).
+    fn bc_clamp(&self) -> Option<f32> {
+        self.cfg
+            .bc_clamped
+            .then(|| (1.0 / self.cfg.action_scale_factor) as f32)
     }
 
     /// The policy's output per unit of its tanh, m/s (`TrainConfig::action_scale_factor`).
@@ -1031,6 +1048,7 @@ impl Trainer {
                         } else {
                             &self.replay
                         };
+                        self.sac.bc_clamp = self.bc_clamp();
                         let bc = self.sac.bc_update(replay, self.cfg.imitation_lr);
                         self.update_ms.push(t0.elapsed().as_secs_f32() * 1e3);
                         self.losses_finite &= bc.is_finite();
@@ -1043,6 +1061,7 @@ impl Trainer {
                 for _ in 0..self.cfg.updates_per_step {
                     let t0 = Instant::now();
                     self.sac.bc_weight = self.bc_weight_now() as f32;
+                    self.sac.bc_clamp = self.bc_clamp();
                     if let (0, Some(v)) = (self.sac.updates, self.cfg.sac_start_log_std) {
                         let dev = self.sac.device().clone();
                         self.sac

@@ -214,6 +214,7 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         average_every_updates: 7,
         teacher_noise_mps: 0.04,
         action_scale_factor: 1.25,
+        bc_clamped: true,
         bc_weight: 3.0,
         ..trained.clone()
     };
@@ -255,7 +256,10 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         ),
         (11, 2e-5, Some(-2.5))
     );
-    assert_eq!(trained.action_scale_factor, 1.25);
+    assert_eq!(
+        (trained.action_scale_factor, trained.bc_clamped),
+        (1.25, true)
+    );
     // What was trained with stays.
     assert_eq!((trained.seed, trained.envs), (tiny(2).seed, tiny(2).envs));
     let mut other = next.clone();
