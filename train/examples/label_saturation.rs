@@ -4,12 +4,11 @@
 //! Prints, per bin of |label component| / v_max, the share of components and the mean of
 //! student / label (1 = as fast as the teacher), and the same per base for the speed.
 
-use cdpr_coordinator::avoidance::to_action;
 use cdpr_coordinator::detour::{Detour, DetourConfig};
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::{OacState, RewardStage};
-use cdpr_train::env::{Env, EnvConfig, episode_seed};
+use cdpr_train::env::EnvConfig;
+use cdpr_train::eval::labelled_episodes;
 
 /// Bin edges of |label| / v_max.
 const EDGES: [f32; 7] = [0.0, 0.25, 0.5, 0.75, 0.9, 0.97, 1.01];
@@ -53,18 +52,14 @@ fn main() -> anyhow::Result<()> {
     let det = Detour::new(cfg, &params.robot);
     let mut components = Bins::default();
     let mut speeds = Bins::default();
-    for k in 0..episodes {
-        let mut env = Env::new(
-            EnvConfig::default(),
-            params.clone(),
-            RewardStage::Two,
-            episode_seed(seed, k),
-        );
-        loop {
-            let o = env.observe();
-            let state = OacState(std::array::from_fn(|j| f64::from(o[j])));
-            let label = to_action(&det.velocities(&state)).map(|x| x as f32);
-            let a = student.act(&o)?;
+    labelled_episodes(
+        &det,
+        &EnvConfig::default(),
+        &params,
+        seed,
+        episodes,
+        |_, step| {
+            let (label, a) = (step.label, student.act(&step.obs)?);
             for j in 0..8 {
                 // The student's component along the label's sign, per unit of the label.
                 components.add(
@@ -77,11 +72,9 @@ fn main() -> anyhow::Result<()> {
                 let s = a[2 * i].hypot(a[2 * i + 1]).min(v_max);
                 speeds.add(l / v_max, s / l);
             }
-            if env.step(&a).outcome.done() {
-                break;
-            }
-        }
-    }
+            Ok::<_, anyhow::Error>(a)
+        },
+    )?;
     let total: u64 = components.count.iter().sum();
     for b in 0..EDGES.len() - 1 {
         println!(

@@ -184,6 +184,24 @@ pub fn teacher_episodes(
     n: u64,
     mut each: impl FnMut(u64, &TeacherStep),
 ) {
+    let driven = labelled_episodes(teacher, cfg, params, seed, n, |k, step| {
+        each(k, step);
+        Ok::<_, std::convert::Infallible>(step.label)
+    });
+    let Ok(()) = driven;
+}
+
+/// Episodes `0..n` of `seed` on `cfg` with `teacher` labelling every decision: `drive(k, step)`
+/// returns the velocities applied (m/s; the teacher's label, or a policy's action to see how
+/// far it is from its teacher in the states it reaches itself). Stops at `drive`'s first error.
+pub fn labelled_episodes<E>(
+    teacher: &Detour,
+    cfg: &EnvConfig,
+    params: &Params,
+    seed: u64,
+    n: u64,
+    mut drive: impl FnMut(u64, &TeacherStep) -> Result<[f32; ACTION_DIM], E>,
+) -> Result<(), E> {
     for k in 0..n {
         let mut env = Env::new(
             cfg.clone(),
@@ -199,12 +217,13 @@ pub fn teacher_episodes(
                 label: to_action(&teacher.velocities(&state)).map(|x| x as f32),
                 passing_over: teacher.passing_over(&state),
             };
-            each(k, &step);
-            if env.step(&step.label).outcome.done() {
+            let action = drive(k, &step)?;
+            if env.step(&action).outcome.done() {
                 break;
             }
         }
     }
+    Ok(())
 }
 
 /// The tracking controller alone, steering the MP straight at the target.
