@@ -129,9 +129,11 @@ pub fn train(args: TrainArgs) -> Result<Trained> {
         ck.config.max_wall_s = cfg.max_wall_s;
         ck.config.max_updates = cfg.max_updates;
         if args.config.is_some() && ck.config.take_phase(&cfg) {
-            // Another teacher: a new phase, whose policy is the one to export (the earlier
-            // best imitated the old teacher).
-            eprintln!("train: the teacher's settings changed: the best evaluation restarts");
+            // Another teacher or output gain: a new phase, whose policy is the one to export
+            // (the earlier best imitated the old teacher, or was deployed with another gain).
+            eprintln!(
+                "train: the teacher's settings or the output gain changed: the best evaluation restarts"
+            );
             ck.best = None;
         }
         Trainer::resume(&ck, params).map_err(|e| anyhow::anyhow!("resume: {e}"))?

@@ -60,7 +60,7 @@ fn main() -> anyhow::Result<()> {
     );
     let mut loss = 0.0;
     for u in 1..=updates {
-        loss += sac.bc_update(&replay, 1e-3);
+        loss += sac.bc_update(&mut replay, 1e-3);
         if u % 10_000 == 0 {
             let w = sac.actor.to_weights(&sac.normaliser, scale);
             // Going round, passing over: (sum of squared errors, states).

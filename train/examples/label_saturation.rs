@@ -2,13 +2,18 @@
 //! tanh's asymptote: `cargo run --release -p cdpr-train --example label_saturation -- SEED
 //! EPISODES MODEL.onnx`. The policy drives; at each decision the teacher labels the state.
 //! Prints, per bin of |label component| / v_max, the share of components and the mean of
-//! student / label (1 = as fast as the teacher), and the same per base for the speed.
+//! student / label (1 = as fast as the teacher), and the same per base for the speed; then, for
+//! gains on the policy's output (`TrainConfig::output_gain`), the RMS distance of what the bases
+//! would receive (each base's velocity times the gain, clamped to v_max) from the labels.
 
 use cdpr_coordinator::detour::{Detour, DetourConfig};
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::params::Params;
 use cdpr_train::env::EnvConfig;
 use cdpr_train::eval::labelled_episodes;
+
+/// Gains on the policy's output compared.
+const GAINS: [f64; 6] = [1.0, 1.02, 1.03, 1.04, 1.05, 1.08];
 
 /// Bin edges of |label| / v_max.
 const EDGES: [f32; 7] = [0.0, 0.25, 0.5, 0.75, 0.9, 0.97, 1.01];
@@ -52,6 +57,8 @@ fn main() -> anyhow::Result<()> {
     let det = Detour::new(cfg, &params.robot);
     let mut components = Bins::default();
     let mut speeds = Bins::default();
+    let mut gain_sq = [0.0f64; GAINS.len()];
+    let mut bases = 0u64;
     labelled_episodes(
         &det,
         &EnvConfig::default(),
@@ -71,6 +78,12 @@ fn main() -> anyhow::Result<()> {
                 let l = label[2 * i].hypot(label[2 * i + 1]);
                 let s = a[2 * i].hypot(a[2 * i + 1]).min(v_max);
                 speeds.add(l / v_max, s / l);
+                let v = glam::DVec2::new(f64::from(a[2 * i]), f64::from(a[2 * i + 1]));
+                let want = glam::DVec2::new(f64::from(label[2 * i]), f64::from(label[2 * i + 1]));
+                for (sq, g) in gain_sq.iter_mut().zip(GAINS) {
+                    *sq += ((v * g).clamp_length_max(f64::from(v_max)) - want).length_squared();
+                }
+                bases += 1;
             }
             Ok::<_, anyhow::Error>(a)
         },
@@ -85,6 +98,12 @@ fn main() -> anyhow::Result<()> {
             components.mean(b),
             speeds.count[b],
             speeds.mean(b)
+        );
+    }
+    for (sq, g) in gain_sq.iter().zip(GAINS) {
+        println!(
+            "gain {g:.2}: RMS distance of the clamped base velocities from the labels {:.4} m/s",
+            (sq / bases.max(1) as f64).sqrt()
         );
     }
     Ok(())

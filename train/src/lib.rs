@@ -14,5 +14,6 @@ pub mod deploy;
 pub mod env;
 pub mod eval;
 pub mod nets;
+pub mod priority;
 pub mod sac;
 pub mod trainer;

@@ -13,6 +13,7 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::nets::{Actor, Critics, NetConfig, polyak, reinit, tensor2, to_vec};
+use crate::priority::{Priorities, PriorityConfig};
 
 /// The learner's hyper-parameters (the paper gives none; SPEC 10.6). Defaults follow
 /// stable-baselines3's SAC, with the reward scaled so that Q stays O(10-100).
@@ -78,7 +79,8 @@ pub struct Transition {
     pub teacher_w: f32,
 }
 
-/// A ring buffer of transitions, stored column by column for cheap batching.
+/// A ring buffer of transitions, stored column by column for cheap batching; sampled
+/// uniformly, or for the imitation by priority ([`Replay::prioritised`]).
 pub struct Replay {
     capacity: usize,
     len: usize,
@@ -90,6 +92,8 @@ pub struct Replay {
     done: Vec<f32>,
     teacher: Vec<f32>,
     teacher_w: Vec<f32>,
+    /// Each slot's priority for [`Sac::bc_update`] (`None`: uniform).
+    priorities: Option<Priorities>,
 }
 
 impl Replay {
@@ -106,7 +110,16 @@ impl Replay {
             done: vec![0.0; capacity],
             teacher: vec![0.0; capacity * ACTION_DIM],
             teacher_w: vec![0.0; capacity],
+            priorities: None,
         }
+    }
+
+    /// An empty buffer whose behaviour-cloning minibatches are drawn by priority
+    /// ([`crate::priority`]); uniform where `cfg` is not [`PriorityConfig::enabled`].
+    pub fn prioritised(capacity: usize, cfg: PriorityConfig) -> Self {
+        let mut r = Self::new(capacity);
+        r.priorities = cfg.enabled().then(|| Priorities::new(cfg, capacity));
+        r
     }
 
     /// Transitions held.
@@ -129,6 +142,9 @@ impl Replay {
         self.done[k] = t.done;
         self.teacher[k * ACTION_DIM..(k + 1) * ACTION_DIM].copy_from_slice(&t.teacher);
         self.teacher_w[k] = t.teacher_w;
+        if let Some(p) = self.priorities.as_mut() {
+            p.stored(k);
+        }
         self.next = (k + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -143,6 +159,7 @@ impl Replay {
             done: Vec::with_capacity(idx.len()),
             teacher: Vec::with_capacity(idx.len() * ACTION_DIM),
             teacher_w: Vec::with_capacity(idx.len()),
+            idx: Vec::new(),
         };
         for &k in idx {
             b.s.extend_from_slice(&self.s[k * STATE_DIM..(k + 1) * STATE_DIM]);
@@ -154,6 +171,7 @@ impl Replay {
                 .extend_from_slice(&self.teacher[k * ACTION_DIM..(k + 1) * ACTION_DIM]);
             b.teacher_w.push(self.teacher_w[k]);
         }
+        b.idx = idx.to_vec();
         b
     }
 }
@@ -167,6 +185,8 @@ struct Batch {
     done: Vec<f32>,
     teacher: Vec<f32>,
     teacher_w: Vec<f32>,
+    /// The slots drawn.
+    idx: Vec<usize>,
 }
 
 /// What one update measured.
@@ -214,8 +234,10 @@ pub fn clamp_bases(a: Tensor<2>, r: f32) -> Tensor<2> {
     v.mul(k.repeat_dim(2, 2)).reshape([n, d])
 }
 
-/// The behaviour-cloning loss: `mean(w ||action - teacher||^2)` over the labelled rows of a
-/// batch (`teacher` row-major [n, 8], `w` 1 or 0 per row); `None` without a label. With
+/// The behaviour-cloning loss: `sum(w ||action - teacher||^2) / sum(w)` over a batch
+/// (`teacher` row-major [n, 8], `w` per row: 0 without a label, else the label's weight, times
+/// an importance weight where the batch was drawn by priority), with each row's squared
+/// distance `||action - teacher||^2` ([n, 1], for the priorities); `None` without a label. With
 /// `clamp`, each base's action is first clamped to that norm ([`clamp_bases`]).
 fn bc_loss(
     action: Tensor<2>,
@@ -223,7 +245,7 @@ fn bc_loss(
     w: Vec<f32>,
     clamp: Option<f32>,
     dev: &Device,
-) -> Option<Tensor<1>> {
+) -> Option<(Tensor<1>, Tensor<2>)> {
     let labelled: f32 = w.iter().sum();
     if labelled <= 0.0 {
         return None;
@@ -235,15 +257,8 @@ fn bc_loss(
         Some(r) => clamp_bases(action, r),
         None => action,
     };
-    Some(
-        action
-            .sub(teacher)
-            .square()
-            .sum_dim(1)
-            .mul(w)
-            .sum()
-            .div_scalar(labelled),
-    )
+    let rows = action.sub(teacher).square().sum_dim(1);
+    Some((rows.clone().mul(w).sum().div_scalar(labelled), rows))
 }
 
 /// Adam for one scalar (the entropy temperature's log).
@@ -419,16 +434,35 @@ impl Sac {
 
     /// One behaviour-cloning step of the policy alone (the imitation phase before SAC): the
     /// deterministic action's squared distance from the teacher's, over a minibatch of labelled
-    /// transitions. Returns that loss. About a third of a SAC update's work.
-    pub fn bc_update(&mut self, replay: &Replay, lr: f64) -> f32 {
-        let b = self.sample(replay);
+    /// transitions, drawn uniformly or, where `replay` keeps priorities
+    /// ([`Replay::prioritised`]), by priority, whose drawn slots then take their new errors.
+    /// Returns the loss (weighted as it was minimised). About a third of a SAC update's work.
+    pub fn bc_update(&mut self, replay: &mut Replay, lr: f64) -> f32 {
+        let n = self.cfg.batch.min(replay.len());
+        let (b, importance) = match replay.priorities.as_ref() {
+            Some(p) => {
+                let (idx, w) = p.draw(n, replay.len(), &mut self.rng);
+                (replay.gather(&idx), Some(w))
+            }
+            None => (self.sample(replay), None),
+        };
         let dev = self.device.clone();
         let s = tensor2(b.s, b.n, STATE_DIM, &dev);
         let action = self.actor.deterministic(s);
-        let Some(loss) = bc_loss(action, b.teacher, b.teacher_w, self.bc_clamp, &dev) else {
+        let w = match &importance {
+            Some(iw) => b.teacher_w.iter().zip(iw).map(|(t, i)| t * i).collect(),
+            None => b.teacher_w.clone(),
+        };
+        let Some((loss, rows)) = bc_loss(action, b.teacher, w, self.bc_clamp, &dev) else {
             return 0.0;
         };
         let v = to_vec(loss.clone())[0];
+        if let Some(p) = replay.priorities.as_mut() {
+            let rows = to_vec(rows);
+            for ((&k, e), tw) in b.idx.iter().zip(rows).zip(&b.teacher_w) {
+                p.observed(k, f64::from(tw * e));
+            }
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
         self.actor = self.actor_opt.step(lr, self.actor.clone(), grads);
         v
@@ -456,7 +490,7 @@ impl Sac {
         let mut actor_loss = logp.clone().mul_scalar(alpha).sub(q_pi).mean();
         let actor_loss_v = to_vec(actor_loss.clone())[0];
         let mut bc_loss_v = 0.0;
-        if let Some(bc) = bc_loss(mean_action, teacher, teacher_w, self.bc_clamp, dev) {
+        if let Some((bc, _)) = bc_loss(mean_action, teacher, teacher_w, self.bc_clamp, dev) {
             bc_loss_v = to_vec(bc.clone())[0];
             if self.bc_weight > 0.0 {
                 actor_loss = actor_loss.add(bc.mul_scalar(self.bc_weight));
@@ -564,8 +598,13 @@ mod tests {
                 &dev,
             )
         };
-        let loss =
-            |clamp| to_vec(bc_loss(long(), label.clone(), vec![1.0], clamp, &dev).unwrap())[0];
+        let loss = |clamp| {
+            to_vec(
+                bc_loss(long(), label.clone(), vec![1.0], clamp, &dev)
+                    .unwrap()
+                    .0,
+            )[0]
+        };
         assert!(loss(Some(0.8)) < 1e-10, "{}", loss(Some(0.8)));
         assert!(
             (loss(None) - (0.01 + 0.0225)).abs() < 1e-6,
@@ -579,7 +618,71 @@ mod tests {
             ACTION_DIM,
             &dev,
         );
-        let l = to_vec(bc_loss(short, label.clone(), vec![1.0], Some(0.8), &dev).unwrap())[0];
+        let l = to_vec(
+            bc_loss(short, label.clone(), vec![1.0], Some(0.8), &dev)
+                .unwrap()
+                .0,
+        )[0];
         assert!((l - (0.09 + 0.64)).abs() < 1e-6, "{l}");
+    }
+
+    /// 512 states, one in 32 labelled far from what a fresh policy outputs (the others near
+    /// it), in a buffer of `replay`'s kind.
+    fn hard_and_easy(mut replay: Replay) -> Replay {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for k in 0..512 {
+            let label = if k % 32 == 0 {
+                [0.9; ACTION_DIM]
+            } else {
+                [0.0; ACTION_DIM]
+            };
+            let s = std::array::from_fn(|_| rng.random_range(-1.0f32..1.0));
+            replay.push(&Transition {
+                s,
+                a: label,
+                r: 0.0,
+                s2: s,
+                done: 0.0,
+                teacher: label,
+                teacher_w: 1.0,
+            });
+        }
+        replay
+    }
+
+    #[test]
+    fn prioritised_cloning_draws_the_states_it_fits_worst_more_often() {
+        let mut sac = Sac::new(
+            SacConfig {
+                batch: 64,
+                ..SacConfig::default()
+            },
+            1,
+        );
+        let cfg = PriorityConfig {
+            alpha: 1.0,
+            ..PriorityConfig::default()
+        };
+        let mut replay = hard_and_easy(Replay::prioritised(512, cfg));
+        // Learning rate 0: the policy stays, each drawn state takes its error as priority.
+        for _ in 0..40 {
+            assert!(sac.bc_update(&mut replay, 0.0).is_finite());
+        }
+        let p = replay.priorities.as_ref().expect("prioritised");
+        let (hard, easy) = (p.tree.get(0), p.tree.get(1));
+        assert!(hard > 20.0 * easy, "priorities {hard} against {easy}");
+        let (idx, _) = p.draw(4096, replay.len(), &mut ChaCha8Rng::seed_from_u64(3));
+        let share = idx.iter().filter(|&&k| k % 32 == 0).count() as f64 / 4096.0;
+        assert!(
+            share > 0.5,
+            "hard states are {share} of the draws (1/32 of the buffer)"
+        );
+        // A uniform buffer keeps no priorities.
+        assert!(hard_and_easy(Replay::new(512)).priorities.is_none());
+        assert!(
+            Replay::prioritised(8, PriorityConfig::default())
+                .priorities
+                .is_none()
+        );
     }
 }

@@ -17,6 +17,7 @@ use crate::deploy::{DeployConfig, random_scenario, rollout};
 use crate::env::{Env, EnvConfig, EpisodeStats};
 use crate::eval::{BatchPolicy, EvalReport, PolicyController, evaluate};
 use crate::nets::{dense, load_dense};
+use crate::priority::PriorityConfig;
 use crate::sac::{Replay, Sac, SacConfig, Transition, UpdateStats};
 use cdpr_coordinator::detour::Detour;
 use rand::{Rng, SeedableRng};
@@ -170,6 +171,22 @@ pub struct TrainConfig {
     /// average the directions, it may overshoot and be clamped as in the environment. Useful
     /// with `action_scale_factor` above 1 (at 1 an axis-aligned output cannot overshoot).
     pub bc_clamped: bool,
+    /// Prioritised imitation ([`crate::priority`]): the behaviour-cloning minibatches of both
+    /// replay buffers are drawn in proportion to `(w e + eps)^alpha`, `e` a state's squared
+    /// distance from its label when last drawn, so that the states the policy fits worst
+    /// (beside an obstacle that moved in, where the students drift off the teacher) come back
+    /// more often; `beta` undoes part of the preference in the loss. `alpha` 0: uniform.
+    pub bc_priority: PriorityConfig,
+    /// A calibration of the deployed policy: the exported policy, the trainer's evaluations and
+    /// its rollouts inside the coordinator scale the network's output by this gain (each base
+    /// still clamped to `v_max`), while the imitation's loss and the training episodes the
+    /// policy drives use the network's own output. A student regressing on its teacher's
+    /// labels shortens them where it is unsure of their direction (the committed policy's base
+    /// speeds are 0.96 of full-speed labels, `examples/label_saturation.rs`), so it is slower
+    /// than its teacher and times out where the teacher just arrives; a gain a little above 1
+    /// gives that speed back. A resumed phase that changes it restarts the best evaluation
+    /// and evaluates its policy again. 1: none.
+    pub output_gain: f64,
     /// Weight of the behaviour-cloning term at the start.
     pub bc_weight: f64,
     /// Its weight after `teacher_decay_updates` (linear in between).
@@ -228,6 +245,8 @@ impl Default for TrainConfig {
             sac_start_log_std: None,
             action_scale_factor: 1.0,
             bc_clamped: false,
+            bc_priority: PriorityConfig::default(),
+            output_gain: 1.0,
             bc_weight: 10.0,
             bc_weight_final: 2.0,
             env: EnvConfig::default(),
@@ -247,6 +266,10 @@ impl TrainConfig {
         check_non_negative("policy_noise_mps", self.policy_noise_mps)?;
         check_non_negative("sac_actor_lr", self.sac_actor_lr)?;
         check_range("action_scale_factor", self.action_scale_factor, 1.0, 2.0)?;
+        check_range("bc_priority.alpha", self.bc_priority.alpha, 0.0, 2.0)?;
+        check_range("bc_priority.beta", self.bc_priority.beta, 0.0, 1.0)?;
+        check_positive("bc_priority.eps", self.bc_priority.eps)?;
+        check_range("output_gain", self.output_gain, 0.8, 1.25)?;
         if let Some(v) = self.sac_start_log_std {
             check_range("sac_start_log_std", v, -20.0, 2.0)?;
         }
@@ -266,9 +289,10 @@ impl TrainConfig {
     /// A resumed run's next phase: takes the teacher and the imitation's and behaviour
     /// cloning's settings from `next` (what a `--config` file sets when it resumes a
     /// checkpoint), keeping the rest (networks, environments, seed) as trained. Returns whether
-    /// the teacher changed (its best evaluation then imitated another teacher).
+    /// the teacher or the output gain changed (its best evaluation then imitated another
+    /// teacher, or was of another deployed policy).
     pub fn take_phase(&mut self, next: &TrainConfig) -> bool {
-        let changed = self.detour != next.detour;
+        let changed = self.detour != next.detour || self.output_gain != next.output_gain;
         self.detour = next.detour.clone();
         self.imitation_updates = next.imitation_updates;
         self.imitation_lr = next.imitation_lr;
@@ -286,6 +310,8 @@ impl TrainConfig {
         self.sac_start_log_std = next.sac_start_log_std;
         self.action_scale_factor = next.action_scale_factor;
         self.bc_clamped = next.bc_clamped;
+        self.bc_priority = next.bc_priority;
+        self.output_gain = next.output_gain;
         self.bc_weight = next.bc_weight;
         self.bc_weight_final = next.bc_weight_final;
         self.deploy = next.deploy.clone();
@@ -325,6 +351,13 @@ pub struct EvalPoint {
     pub wall_s: f64,
     /// The figures.
     pub report: EvalReport,
+    /// The `output_gain` the policy was evaluated with (1 in records older than it).
+    #[serde(default = "unit_gain")]
+    pub output_gain: f64,
+}
+
+fn unit_gain() -> f64 {
+    1.0
 }
 
 /// Everything needed to go on after an interruption (the replay buffer is refilled, not saved:
@@ -542,7 +575,7 @@ impl Trainer {
             .collect();
         Self {
             sac: Sac::new(cfg.sac.clone(), cfg.seed),
-            replay: Replay::new(cfg.sac.replay_capacity),
+            replay: Replay::prioritised(cfg.sac.replay_capacity, cfg.bc_priority),
             envs,
             obs: Vec::new(),
             stage,
@@ -565,7 +598,7 @@ impl Trainer {
             teacher_episodes: 0,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7EAC_4E55),
             bc_updates: 0,
-            deploy_replay: Replay::new(cfg.deploy.capacity.max(1)),
+            deploy_replay: Replay::prioritised(cfg.deploy.capacity.max(1), cfg.bc_priority),
             deploy_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xDE91_0700),
             deploy_rollouts: 0,
             average: None,
@@ -618,11 +651,12 @@ impl Trainer {
         Ok(t)
     }
 
-    /// The current deterministic policy as plain numbers.
+    /// The current deterministic policy as plain numbers, as deployed (its output scaled by
+    /// `output_gain`).
     pub fn weights(&self) -> PolicyWeights {
         self.sac
             .actor
-            .to_weights(&self.sac.normaliser, self.action_scale_mps())
+            .to_weights(&self.sac.normaliser, self.deployed_scale_mps())
     }
 
     /// The norm each base's action is clamped to in the imitation's loss, in units of the
@@ -636,6 +670,12 @@ impl Trainer {
     /// The policy's output per unit of its tanh, m/s (`TrainConfig::action_scale_factor`).
     pub fn action_scale_mps(&self) -> f32 {
         (self.params.robot.v_max_mps * self.cfg.action_scale_factor) as f32
+    }
+
+    /// The deployed policy's output per unit of its tanh, m/s: [`Trainer::action_scale_mps`]
+    /// times `TrainConfig::output_gain`.
+    pub fn deployed_scale_mps(&self) -> f32 {
+        (self.params.robot.v_max_mps * self.cfg.action_scale_factor * self.cfg.output_gain) as f32
     }
 
     /// The best policy evaluated so far (or the current one).
@@ -729,7 +769,7 @@ impl Trainer {
 
     /// Evaluates the deterministic policy on the run's evaluation seeds.
     pub fn evaluate(&mut self) -> EvalReport {
-        let scale = self.action_scale_mps();
+        let scale = self.deployed_scale_mps();
         let mut ctrl = PolicyController {
             policy: BurnPolicy {
                 sac: &mut self.sac,
@@ -1043,12 +1083,12 @@ impl Trainer {
                             && self
                                 .deploy_rng
                                 .random_bool(self.cfg.deploy.bc_share.clamp(0.0, 1.0));
-                        let replay = if from_deploy {
-                            &self.deploy_replay
-                        } else {
-                            &self.replay
-                        };
                         self.sac.bc_clamp = self.bc_clamp();
+                        let replay = if from_deploy {
+                            &mut self.deploy_replay
+                        } else {
+                            &mut self.replay
+                        };
                         let bc = self.sac.bc_update(replay, self.cfg.imitation_lr);
                         self.update_ms.push(t0.elapsed().as_secs_f32() * 1e3);
                         self.losses_finite &= bc.is_finite();
@@ -1116,6 +1156,7 @@ impl Trainer {
                     updates: self.total_updates(),
                     wall_s: w,
                     report,
+                    output_gain: self.cfg.output_gain,
                 });
                 let ck = self.checkpoint(w);
                 save(
@@ -1181,10 +1222,9 @@ impl Trainer {
                 }
             };
             if averaged.is_some()
-                || self
-                    .evals
-                    .last()
-                    .is_none_or(|e| e.updates != self.total_updates())
+                || self.evals.last().is_none_or(|e| {
+                    e.updates != self.total_updates() || e.output_gain != self.cfg.output_gain
+                })
             {
                 let report = self.evaluate();
                 let what = match averaged {
@@ -1203,6 +1243,7 @@ impl Trainer {
                     updates: self.total_updates(),
                     wall_s: w,
                     report,
+                    output_gain: self.cfg.output_gain,
                 });
             }
             let success = self.evals.last().map_or(0.0, |e| e.report.success_rate);

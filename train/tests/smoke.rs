@@ -5,6 +5,7 @@
 use cdpr_policy::Dense;
 use cdpr_proto::params::Params;
 use cdpr_train::deploy::DeployConfig;
+use cdpr_train::priority::PriorityConfig;
 use cdpr_train::sac::SacConfig;
 use cdpr_train::trainer::{Checkpoint, TrainConfig, Trainer, WeightAverage};
 
@@ -93,22 +94,27 @@ fn a_short_two_stage_run_imitates_trains_switches_and_resumes() {
     assert!(s2.losses_finite);
 }
 
-#[test]
-fn with_export_last_the_run_exports_and_records_its_last_policy() {
-    // Imitation alone (no rollouts), evaluated at 20 updates, ending at 30: the end evaluates
-    // once more and hands its last policy to the saver.
-    let cfg = TrainConfig {
-        max_updates: 30,
-        imitation_updates: 30,
-        eval_every_updates: 20,
+/// `updates` imitation updates and no more, evaluated every `eval_every`, exporting the last
+/// policy, without rollouts inside the coordinator.
+fn imitation_alone(updates: u64, eval_every: u64) -> TrainConfig {
+    TrainConfig {
+        max_updates: updates,
+        imitation_updates: updates,
+        eval_every_updates: eval_every,
         export_last: true,
         deploy: DeployConfig {
             every_updates: 0,
             ..DeployConfig::default()
         },
         ..tiny(2)
-    };
-    let mut t = Trainer::new(cfg, Params::default());
+    }
+}
+
+#[test]
+fn with_export_last_the_run_exports_and_records_its_last_policy() {
+    // Imitation alone (no rollouts), evaluated at 20 updates, ending at 30: the end evaluates
+    // once more and hands its last policy to the saver.
+    let mut t = Trainer::new(imitation_alone(30, 20), Params::default());
     let mut exported = Vec::new();
     let summary = t.run(
         |_| {},
@@ -164,6 +170,25 @@ fn noise_on_the_teachers_velocities_is_seeded_and_changes_the_run() {
 }
 
 #[test]
+fn prioritised_imitation_is_seeded_and_changes_the_run() {
+    let mut cfg = tiny(1);
+    cfg.max_updates = 10;
+    cfg.eval_every_updates = 1000;
+    let run = |alpha: f64| {
+        weights_after(TrainConfig {
+            bc_priority: PriorityConfig {
+                alpha,
+                ..PriorityConfig::default()
+            },
+            ..cfg.clone()
+        })
+    };
+    let (a, b, uniform) = (run(0.6), run(0.6), run(0.0));
+    assert!(a == b, "two runs of one seed differ");
+    assert!(a != uniform, "the priorities changed nothing");
+}
+
+#[test]
 fn noise_on_the_policys_velocities_is_seeded_and_changes_the_run() {
     // Episodes of 1 s, the policy driving every one after the first (teacher_share 0).
     let mut cfg = TrainConfig {
@@ -215,6 +240,11 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         teacher_noise_mps: 0.04,
         action_scale_factor: 1.25,
         bc_clamped: true,
+        bc_priority: PriorityConfig {
+            alpha: 0.6,
+            beta: 0.4,
+            eps: 1e-3,
+        },
         bc_weight: 3.0,
         ..trained.clone()
     };
@@ -260,6 +290,11 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
         (trained.action_scale_factor, trained.bc_clamped),
         (1.25, true)
     );
+    assert_eq!(trained.bc_priority, next.bc_priority);
+    let mut gained = next.clone();
+    gained.output_gain = 1.05;
+    assert!(trained.take_phase(&gained), "another output gain");
+    assert_eq!(trained.output_gain, 1.05);
     // What was trained with stays.
     assert_eq!((trained.seed, trained.envs), (tiny(2).seed, tiny(2).envs));
     let mut other = next.clone();
@@ -318,6 +353,22 @@ fn a_negative_label_weight_or_teacher_noise_is_refused() {
         };
         refused(scale, "action_scale_factor");
     }
+    let priority = |alpha: f64, beta: f64, eps: f64| TrainConfig {
+        bc_priority: PriorityConfig { alpha, beta, eps },
+        ..tiny(2)
+    };
+    refused(priority(-0.5, 0.0, 1e-4), "bc_priority.alpha");
+    refused(priority(f64::NAN, 0.0, 1e-4), "bc_priority.alpha");
+    refused(priority(0.6, 1.5, 1e-4), "bc_priority.beta");
+    refused(priority(0.6, 0.4, 0.0), "bc_priority.eps");
+    for gain in [0.5, 1.5, f64::NAN] {
+        let g = TrainConfig {
+            output_gain: gain,
+            ..tiny(2)
+        };
+        refused(g, "output_gain");
+    }
+    assert!(priority(0.6, 0.4, 1e-4).validate().is_ok());
 }
 
 #[test]
@@ -343,6 +394,65 @@ fn a_wider_tanh_range_scales_the_exported_policy_and_its_commands_stay_clamped()
     let saturated = [1.5 * v_max as f32; 8];
     let v = cdpr_coordinator::avoidance::velocities_of(&saturated, v_max).unwrap();
     assert!(v.iter().all(|v| (v.length() - v_max).abs() < 1e-9), "{v:?}");
+}
+
+#[test]
+fn the_output_gain_scales_the_deployed_policy_and_not_its_training() {
+    // Imitation alone, no rollouts inside the coordinator (they would drive the deployed
+    // policy): the network trains the same with and without the gain.
+    let run = |gain: f64| {
+        let cfg = TrainConfig {
+            output_gain: gain,
+            ..imitation_alone(30, 1000)
+        };
+        let mut t = Trainer::new(cfg, Params::default());
+        let summary = t.run(|_| {}, |_, _| {});
+        (t.weights(), summary)
+    };
+    let ((plain, plain_run), (gained, gained_run)) = (run(1.0), run(1.1));
+    assert!((gained.action_scale_mps - 1.1 * plain.action_scale_mps).abs() < 1e-6);
+    let state = [0.3f32; cdpr_sim::oac::STATE_DIM];
+    let (a, b) = (plain.forward(&state), gained.forward(&state));
+    for (x, y) in a.iter().zip(&b) {
+        assert!((1.1 * x - y).abs() < 1e-5, "{x} {y}");
+    }
+    // Its evaluation is recorded with the gain it was made with.
+    assert_eq!(plain_run.evals.last().map(|e| e.output_gain), Some(1.0));
+    assert_eq!(gained_run.evals.last().map(|e| e.output_gain), Some(1.1));
+}
+
+#[test]
+fn a_phase_that_only_changes_the_gain_evaluates_and_exports_the_gained_policy() {
+    let cfg = imitation_alone(20, 10);
+    let mut t = Trainer::new(cfg.clone(), Params::default());
+    let mut last: Option<Checkpoint> = None;
+    t.run(|_| {}, |ck, _| last = Some(ck.clone()));
+    let mut ck = last.expect("a checkpoint");
+    assert_eq!(ck.evals.last().map(|e| e.updates), Some(20));
+    // No more updates, another gain: a new phase.
+    assert!(ck.config.take_phase(&TrainConfig {
+        output_gain: 1.05,
+        ..cfg
+    }));
+    let mut r = Trainer::resume(&ck, Params::default()).unwrap();
+    let mut exported = Vec::new();
+    let mut lines = Vec::new();
+    let summary = r.run(
+        |l| lines.push(l.to_string()),
+        |_, best| exported.extend(best.cloned()),
+    );
+    assert_eq!(summary.updates, 20, "no update");
+    let end = summary.evals.last().unwrap();
+    assert_eq!((end.updates, end.output_gain), (20, 1.05));
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("eval @ 20 updates (the last)")),
+        "{lines:?}"
+    );
+    assert!(exported.last() == Some(&r.weights()));
+    let unit = t.weights().action_scale_mps;
+    assert!((r.weights().action_scale_mps - 1.05 * unit).abs() < 1e-6);
 }
 
 fn layer(w: &[f32], b: &[f32]) -> Dense {

@@ -153,10 +153,10 @@ fn behaviour_cloning_moves_the_policy_towards_the_teacher() {
             o = env.observe();
         }
     }
-    let first = sac.bc_update(&replay, 1e-3);
+    let first = sac.bc_update(&mut replay, 1e-3);
     let mut last = first;
     for _ in 0..300 {
-        last = sac.bc_update(&replay, 1e-3);
+        last = sac.bc_update(&mut replay, 1e-3);
     }
     assert!(first.is_finite() && last.is_finite());
     assert!(last < 0.5 * first, "bc loss {first} -> {last}");
