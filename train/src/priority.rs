@@ -57,7 +57,7 @@ impl SumTree {
         while k < self.leaves {
             let left = self.tree[2 * k];
             // Go right when u lies past the left subtree, or the left one is empty.
-            if u >= left && self.tree[2 * k + 1] > 0.0 || left <= 0.0 {
+            if (u >= left && self.tree[2 * k + 1] > 0.0) || left <= 0.0 {
                 u -= left;
                 k = 2 * k + 1;
             } else {

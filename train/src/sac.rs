@@ -438,9 +438,9 @@ impl Sac {
     /// ([`Replay::prioritised`]), by priority, whose drawn slots then take their new errors.
     /// Returns the loss (weighted as it was minimised). About a third of a SAC update's work.
     pub fn bc_update(&mut self, replay: &mut Replay, lr: f64) -> f32 {
-        let n = self.cfg.batch.min(replay.len());
         let (b, importance) = match replay.priorities.as_ref() {
             Some(p) => {
+                let n = self.cfg.batch.min(replay.len());
                 let (idx, w) = p.draw(n, replay.len(), &mut self.rng);
                 (replay.gather(&idx), Some(w))
             }

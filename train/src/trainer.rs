@@ -669,13 +669,18 @@ impl Trainer {
 
     /// The policy's output per unit of its tanh, m/s (`TrainConfig::action_scale_factor`).
     pub fn action_scale_mps(&self) -> f32 {
-        (self.params.robot.v_max_mps * self.cfg.action_scale_factor) as f32
+        self.scale_mps(1.0)
     }
 
     /// The deployed policy's output per unit of its tanh, m/s: [`Trainer::action_scale_mps`]
     /// times `TrainConfig::output_gain`.
     pub fn deployed_scale_mps(&self) -> f32 {
-        (self.params.robot.v_max_mps * self.cfg.action_scale_factor * self.cfg.output_gain) as f32
+        self.scale_mps(self.cfg.output_gain)
+    }
+
+    /// `v_max x action_scale_factor x gain`, m/s, rounded once.
+    fn scale_mps(&self, gain: f64) -> f32 {
+        (self.params.robot.v_max_mps * self.cfg.action_scale_factor * gain) as f32
     }
 
     /// The best policy evaluated so far (or the current one).
