@@ -159,7 +159,6 @@ impl Replay {
             done: Vec::with_capacity(idx.len()),
             teacher: Vec::with_capacity(idx.len() * ACTION_DIM),
             teacher_w: Vec::with_capacity(idx.len()),
-            idx: Vec::new(),
         };
         for &k in idx {
             b.s.extend_from_slice(&self.s[k * STATE_DIM..(k + 1) * STATE_DIM]);
@@ -171,7 +170,6 @@ impl Replay {
                 .extend_from_slice(&self.teacher[k * ACTION_DIM..(k + 1) * ACTION_DIM]);
             b.teacher_w.push(self.teacher_w[k]);
         }
-        b.idx = idx.to_vec();
         b
     }
 }
@@ -185,8 +183,6 @@ struct Batch {
     done: Vec<f32>,
     teacher: Vec<f32>,
     teacher_w: Vec<f32>,
-    /// The slots drawn.
-    idx: Vec<usize>,
 }
 
 /// What one update measured.
@@ -438,28 +434,27 @@ impl Sac {
     /// ([`Replay::prioritised`]), by priority, whose drawn slots then take their new errors.
     /// Returns the loss (weighted as it was minimised). About a third of a SAC update's work.
     pub fn bc_update(&mut self, replay: &mut Replay, lr: f64) -> f32 {
-        let (b, importance) = match replay.priorities.as_ref() {
-            Some(p) => {
-                let n = self.cfg.batch.min(replay.len());
-                let (idx, w) = p.draw(n, replay.len(), &mut self.rng);
-                (replay.gather(&idx), Some(w))
-            }
-            None => (self.sample(replay), None),
+        // By priority: the slots drawn and their importance weights.
+        let n = self.cfg.batch.min(replay.len());
+        let drawn = (replay.priorities.as_ref()).map(|p| p.draw(n, replay.len(), &mut self.rng));
+        let b = match &drawn {
+            Some((idx, _)) => replay.gather(idx),
+            None => self.sample(replay),
         };
         let dev = self.device.clone();
         let s = tensor2(b.s, b.n, STATE_DIM, &dev);
         let action = self.actor.deterministic(s);
-        let w = match &importance {
-            Some(iw) => b.teacher_w.iter().zip(iw).map(|(t, i)| t * i).collect(),
+        let w = match &drawn {
+            Some((_, iw)) => b.teacher_w.iter().zip(iw).map(|(t, i)| t * i).collect(),
             None => b.teacher_w.clone(),
         };
         let Some((loss, rows)) = bc_loss(action, b.teacher, w, self.bc_clamp, &dev) else {
             return 0.0;
         };
         let v = to_vec(loss.clone())[0];
-        if let Some(p) = replay.priorities.as_mut() {
+        if let (Some(p), Some((idx, _))) = (replay.priorities.as_mut(), &drawn) {
             let rows = to_vec(rows);
-            for ((&k, e), tw) in b.idx.iter().zip(rows).zip(&b.teacher_w) {
+            for ((&k, e), tw) in idx.iter().zip(rows).zip(&b.teacher_w) {
                 p.observed(k, f64::from(tw * e));
             }
         }

@@ -153,39 +153,46 @@ fn weights_after(cfg: TrainConfig) -> cdpr_policy::PolicyWeights {
     t.weights()
 }
 
+/// Runs `with(true)` twice and `with(false)` once: one seed trains one network, and the
+/// setting `what` changes it.
+fn assert_seeded_and_effective(with: impl Fn(bool) -> TrainConfig, what: &str) {
+    let (a, b, off) = (
+        weights_after(with(true)),
+        weights_after(with(true)),
+        weights_after(with(false)),
+    );
+    assert!(a == b, "two runs of one seed differ");
+    assert!(a != off, "{what} changed nothing");
+}
+
+/// Ten updates, no evaluation.
+fn ten_updates() -> TrainConfig {
+    TrainConfig {
+        max_updates: 10,
+        eval_every_updates: 1000,
+        ..tiny(1)
+    }
+}
+
 #[test]
 fn noise_on_the_teachers_velocities_is_seeded_and_changes_the_run() {
-    let mut cfg = tiny(1);
-    cfg.max_updates = 10;
-    cfg.eval_every_updates = 1000;
-    let run = |noise: f64| {
-        weights_after(TrainConfig {
-            teacher_noise_mps: noise,
-            ..cfg.clone()
-        })
+    let with = |on: bool| TrainConfig {
+        teacher_noise_mps: if on { 0.04 } else { 0.0 },
+        ..ten_updates()
     };
-    let (a, b, clean) = (run(0.04), run(0.04), run(0.0));
-    assert!(a == b, "two runs of one seed differ");
-    assert!(a != clean, "the noise changed nothing");
+    assert_seeded_and_effective(with, "the noise");
 }
 
 #[test]
 fn prioritised_imitation_is_seeded_and_changes_the_run() {
-    let mut cfg = tiny(1);
-    cfg.max_updates = 10;
-    cfg.eval_every_updates = 1000;
-    let run = |alpha: f64| {
-        weights_after(TrainConfig {
-            bc_priority: PriorityConfig {
-                alpha,
-                ..PriorityConfig::default()
-            },
-            ..cfg.clone()
-        })
+    let with = |on: bool| TrainConfig {
+        bc_priority: PriorityConfig {
+            alpha: if on { 0.6 } else { 0.0 },
+            ..PriorityConfig::default()
+        },
+        ..ten_updates()
     };
-    let (a, b, uniform) = (run(0.6), run(0.6), run(0.0));
-    assert!(a == b, "two runs of one seed differ");
-    assert!(a != uniform, "the priorities changed nothing");
+    assert_seeded_and_effective(with, "the priorities");
 }
 
 #[test]
@@ -206,9 +213,11 @@ fn noise_on_the_policys_velocities_is_seeded_and_changes_the_run() {
             ..cfg.clone()
         })
     };
-    let (a, b, clean) = (run(&cfg, 0.04), run(&cfg, 0.04), run(&cfg, 0.0));
-    assert!(a == b, "two runs of one seed differ");
-    assert!(a != clean, "the noise changed nothing");
+    let with = |on: bool| TrainConfig {
+        policy_noise_mps: if on { 0.04 } else { 0.0 },
+        ..cfg.clone()
+    };
+    assert_seeded_and_effective(with, "the noise");
     // The teacher drives every episode: the policy's noise has nothing to act on.
     cfg.teacher_share = 1.0;
     cfg.teacher_share_final = 1.0;
