@@ -89,7 +89,9 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     let periods = (scenario.duration_s / period).round() as u64;
 
     // Wait for everyone: the agents hold still until they see the state anyway, but the run's
-    // clock should not start before the coordinator is there.
+    // clock should not start before the coordinator is there. The liveliness events are the fast
+    // path; a liveliness query every second without news is the second source, so that a missed
+    // event cannot stall the start.
     let mut alive: std::collections::BTreeSet<Role> = Default::default();
     let start_wait = Instant::now();
     while Role::all().iter().any(|r| !alive.contains(r)) {
@@ -102,19 +104,26 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                 .map(|r| r.name())
                 .collect();
             anyhow::bail!(
-                "peers missing after {} s: {}",
+                "peers missing after {} s: {} (links to {} of the {} other processes)",
                 opts.startup_timeout_s,
-                missing.join(", ")
+                missing.join(", "),
+                cdpr_net::linked_peers(&session).await,
+                Role::all().len() - 1
             );
         }
-        if let Ok(Ok(s)) = tokio::time::timeout(left, alive_sub.recv_async()).await
-            && let Some((role, up)) = cdpr_net::peer_event(&keys, &s)
-        {
-            if up {
-                alive.insert(role);
-            } else {
-                alive.remove(&role);
+        match tokio::time::timeout(left.min(Duration::from_secs(1)), alive_sub.recv_async()).await {
+            Ok(Ok(s)) => {
+                if let Some((role, up)) = cdpr_net::peer_event(&keys, &s) {
+                    if up {
+                        alive.insert(role);
+                    } else {
+                        alive.remove(&role);
+                    }
+                }
             }
+            Ok(Err(e)) => anyhow::bail!("the liveliness subscriber closed: {e}"),
+            Err(_) => alive
+                .extend(cdpr_net::alive_now(&session, &keys, Duration::from_millis(500)).await?),
         }
     }
 
