@@ -57,7 +57,15 @@ pub fn export_model(
     extra: &[(&str, String)],
 ) -> Result<()> {
     let json = serde_json::to_string(cfg)?;
-    let bytes = onnx::export(w, cfg.env.decision_periods, &json, extra)
+    // The lead is named only where there is one: a file without it reads as 0.
+    let mut extra = extra.to_vec();
+    if cfg.env.obstacle_lead_s > 0.0 {
+        extra.push((
+            cdpr_policy::onnx::META_OBSTACLE_LEAD,
+            cfg.env.obstacle_lead_s.to_string(),
+        ));
+    }
+    let bytes = onnx::export(w, cfg.env.decision_periods, &json, &extra)
         .map_err(|e| anyhow::anyhow!("export: {e}"))?;
     write_atomic(out, &bytes)
 }
@@ -230,6 +238,9 @@ pub struct EvalArgs {
     pub seed: u64,
     /// Without observation noise, latency and base lag.
     pub nominal: bool,
+    /// The obstacle's lead in the state of a classical controller's episodes, s
+    /// (`EnvConfig::obstacle_lead_s`; a policy's is its file's).
+    pub obstacle_lead_s: Option<f64>,
     /// Progress bar on stderr.
     pub progress: bool,
 }
@@ -238,6 +249,9 @@ pub struct EvalArgs {
 /// training episodes' obstacles, through the full in-process coordinator (TTC, fusion, target
 /// handling) with `args.controller` as its avoidance controller.
 pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<ScenarioOutcome>)> {
+    if args.obstacle_lead_s.is_some() {
+        bail!("--obstacle-lead-s applies to training episodes only, not --in-coordinator");
+    }
     let mut env_cfg = EnvConfig::default();
     // The policy's file, read and checked once; each scenario gets a fresh controller from the
     // same bytes.
@@ -325,6 +339,17 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
             env_cfg.decision_periods,
         )),
     };
+    if let Some(lead) = args.obstacle_lead_s {
+        if args.controller == EvalController::Sac {
+            bail!(
+                "--obstacle-lead-s: a policy sees the obstacle as it was trained (its file says how)"
+            );
+        }
+        if !(lead.is_finite() && lead >= 0.0) {
+            bail!("--obstacle-lead-s {lead}: expected a lead of 0 s or more");
+        }
+        env_cfg.obstacle_lead_s = lead;
+    }
     if args.nominal {
         env_cfg = env_cfg.nominal();
     }

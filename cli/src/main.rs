@@ -213,6 +213,10 @@ enum Command {
         /// Without observation noise, action latency and base lag.
         #[arg(long)]
         nominal: bool,
+        /// For apf, ttc and detour: the obstacle's position in the state led this far ahead at
+        /// its estimated velocity, s (a policy's lead is the one in its file).
+        #[arg(long)]
+        obstacle_lead_s: Option<f64>,
         /// Instead of training episodes: random scenarios like the paper's experiments (a
         /// straight 3 m path at 0.06 m/s, an obstacle of the training ranges that stops on it,
         /// half of them moving in first) through the full coordinator (TTC + avoidance +
@@ -402,6 +406,7 @@ fn main() -> Result<()> {
             seed,
             json,
             nominal,
+            obstacle_lead_s,
             in_coordinator,
             per_episode,
             quiet,
@@ -419,6 +424,7 @@ fn main() -> Result<()> {
                 episodes,
                 seed,
                 nominal,
+                obstacle_lead_s,
                 progress: !quiet,
             };
             let (text, each) = if in_coordinator {

@@ -27,6 +27,11 @@ pub trait AvoidanceController: Send {
     fn targets_beyond_obstacles(&self) -> bool {
         false
     }
+    /// How far ahead the obstacle's position in the state is led, s (`cdpr_sim::lead`): what
+    /// the controller was trained with; 0, the position as measured, for the others.
+    fn obstacle_lead_s(&self) -> f64 {
+        0.0
+    }
 }
 
 /// The action vector of the ONNX contract (base 1 x, base 1 y, ..., base 4 y).

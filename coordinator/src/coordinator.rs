@@ -7,9 +7,11 @@
 
 use std::time::Instant;
 
+use cdpr_proto::frames::to_mp_frame;
 use cdpr_proto::msg::StateSnapshot;
 use cdpr_proto::{NUM_BASES, Params};
 use cdpr_sim::base::clamp_norm;
+use cdpr_sim::lead::ObstacleLead;
 use cdpr_sim::oac::{ACTION_DIM, build_state, nearest_obstacle};
 use glam::DVec2;
 
@@ -45,6 +47,8 @@ pub struct Coordinator {
     target: TargetTracker,
     avoidance: Option<Box<dyn AvoidanceController>>,
     prev_action: [f64; ACTION_DIM],
+    /// The obstacle's velocity from the snapshots, for the lead the avoidance controller asks for.
+    lead: ObstacleLead,
 }
 
 impl Coordinator {
@@ -56,12 +60,14 @@ impl Coordinator {
         target: TargetTracker,
         avoidance: Option<Box<dyn AvoidanceController>>,
     ) -> Self {
+        let lead = ObstacleLead::new(avoidance.as_ref().map_or(0.0, |a| a.obstacle_lead_s()));
         Self {
             params: params.clone(),
             ttc,
             target,
             avoidance,
             prev_action: [0.0; ACTION_DIM],
+            lead,
         }
     }
 
@@ -97,10 +103,16 @@ impl Coordinator {
         } else {
             target.p
         };
-        let state = build_state(snap, oac_target, &self.prev_action, obstacle);
+        // The avoidance controller sees the obstacle led as it was trained (usually not at all);
+        // the fusion weighs the obstacle where it is.
+        let led = obstacle.map(|o| {
+            self.lead.observe(snap.t_s, o);
+            self.lead.led(o)
+        });
+        let state = build_state(snap, oac_target, &self.prev_action, led.as_ref());
         let alpha = match (&self.avoidance, obstacle) {
             (Some(_), Some(o)) => {
-                fusion::alpha(state.obstacle(), o.diameter_m, &self.params.fusion)
+                fusion::alpha(to_mp_frame(o.p, snap.mp), o.diameter_m, &self.params.fusion)
             }
             _ => 0.0,
         };
@@ -130,5 +142,92 @@ impl Coordinator {
             v_oac,
             cycle_us: start.elapsed().as_secs_f64() * 1e6,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::{Arc, Mutex};
+
+    use cdpr_proto::msg::{ObstacleState, SCHEMA_VERSION};
+    use cdpr_proto::scenario::Scenario;
+    use cdpr_sim::oac::OacState;
+    use glam::DVec3;
+
+    use super::*;
+
+    /// Holds still and records the obstacle of every state it is given.
+    struct Recorder {
+        lead_s: f64,
+        seen: Arc<Mutex<Vec<DVec3>>>,
+    }
+
+    impl AvoidanceController for Recorder {
+        fn name(&self) -> &str {
+            "recorder"
+        }
+        fn obstacle_lead_s(&self) -> f64 {
+            self.lead_s
+        }
+        fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {
+            self.seen.lock().unwrap().push(state.obstacle());
+            [DVec2::ZERO; NUM_BASES]
+        }
+    }
+
+    /// The obstacle (F_M) the controller saw last and the fusion weight, after 0.6 s of an
+    /// obstacle walking at 0.1 m/s along +y, 0.6 m ahead of the MP.
+    fn after_a_walk(lead_s: f64) -> (DVec3, f64) {
+        let scenario = Scenario::from_file(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../scenarios/straight.toml"
+        )))
+        .unwrap();
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let recorder = Recorder {
+            lead_s,
+            seen: seen.clone(),
+        };
+        let mut c = Coordinator::for_scenario_with(&scenario, Some(Box::new(recorder)));
+        let mp = DVec3::new(0.0, 0.0, 0.263);
+        let bases =
+            std::array::from_fn(|i| (cdpr_proto::frames::nominal_direction(i) * 0.29).extend(0.0));
+        let mut alpha = 0.0;
+        for k in 0..=30u32 {
+            let t_s = 0.02 * f64::from(k);
+            let snap = StateSnapshot {
+                schema: SCHEMA_VERSION,
+                seq: u64::from(k),
+                t_s,
+                mp,
+                bases,
+                obstacles: vec![ObstacleState {
+                    id: 0,
+                    p: DVec3::new(0.6, -0.3 + 0.1 * t_s, 0.0),
+                    diameter_m: 0.3,
+                    height_m: 0.5,
+                }],
+            };
+            alpha = c.cycle(&snap).alpha;
+        }
+        let last = *seen.lock().unwrap().last().unwrap();
+        (last, alpha)
+    }
+
+    #[test]
+    fn the_avoidance_controller_sees_the_obstacle_led_as_it_asks_and_the_fusion_as_measured() {
+        let (measured, alpha) = after_a_walk(0.0);
+        assert!(
+            (measured - DVec3::new(0.6, -0.24, -0.263)).length() < 1e-9,
+            "{measured}"
+        );
+        let (led, alpha_led) = after_a_walk(0.5);
+        // 0.1 m/s for 0.5 s ahead: 5 cm further along its way, nowhere else.
+        assert!(
+            (led - measured - DVec3::new(0.0, 0.05, 0.0)).length() < 1e-9,
+            "{led}"
+        );
+        assert_eq!(alpha, alpha_led);
+        assert!(alpha > 0.0);
     }
 }

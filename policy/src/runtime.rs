@@ -15,7 +15,10 @@ use tract_onnx::prelude::*;
 use tract_onnx::tract_core::dims;
 use tract_onnx::tract_core::internal::DimLike;
 
-use crate::onnx::{META_DECISION, META_LAYOUT, META_TRAINING, read_metadata};
+use crate::onnx::{
+    MAX_OBSTACLE_LEAD_S, META_DECISION, META_LAYOUT, META_OBSTACLE_LEAD, META_TRAINING,
+    read_metadata,
+};
 
 /// Why a policy file was refused or failed to run.
 #[derive(Debug, thiserror::Error)]
@@ -65,6 +68,7 @@ pub struct SacPolicy {
     state: TypedSimpleState,
     batched: Arc<TypedRunnableModel>,
     decision_periods: u32,
+    obstacle_lead_s: f64,
     metadata: Vec<(String, String)>,
     path: PathBuf,
 }
@@ -138,6 +142,18 @@ impl SacPolicy {
             })?,
             None => 1,
         };
+        let obstacle_lead_s: f64 = match get(META_OBSTACLE_LEAD) {
+            Some(v) => v
+                .parse()
+                .ok()
+                .filter(|s: &f64| (0.0..=MAX_OBSTACLE_LEAD_S).contains(s))
+                .ok_or_else(|| {
+                    meta_err(format!(
+                        "`{META_OBSTACLE_LEAD}` = {v:?}: not a lead of 0-{MAX_OBSTACLE_LEAD_S} s"
+                    ))
+                })?,
+            None => 0.0,
+        };
         let model = tract_onnx::onnx()
             .model_for_read(&mut &bytes[..])
             .map_err(|e| model_err(format!("{e:#}")))?;
@@ -185,6 +201,7 @@ impl SacPolicy {
             state,
             batched,
             decision_periods,
+            obstacle_lead_s,
             metadata,
             path: p,
         })
@@ -193,6 +210,12 @@ impl SacPolicy {
     /// Control periods per decision the policy was trained with.
     pub fn decision_periods(&self) -> u32 {
         self.decision_periods
+    }
+
+    /// How far ahead the obstacle's position was led in training, s (`cdpr_sim::lead`): the
+    /// coordinator must build the state the same way.
+    pub fn obstacle_lead_s(&self) -> f64 {
+        self.obstacle_lead_s
     }
 
     /// The file's metadata entries.
@@ -292,6 +315,10 @@ impl AvoidanceController for SacController {
 
     fn reset(&mut self) {
         self.hold.reset();
+    }
+
+    fn obstacle_lead_s(&self) -> f64 {
+        self.policy.obstacle_lead_s()
     }
 
     fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {

@@ -134,3 +134,26 @@ fn weights_of_the_wrong_shape_are_not_exported() {
     w.attention_1.w[3] = f32::NAN;
     assert!(onnx::export(&w, 1, "{}", &[]).is_err());
 }
+
+#[test]
+fn the_obstacle_lead_is_read_from_the_file_and_a_bad_one_refused() {
+    use cdpr_coordinator::avoidance::AvoidanceController;
+    use onnx::META_OBSTACLE_LEAD;
+    let plain = onnx::export(&weights(), 1, "{}", &[]).unwrap();
+    let p = SacPolicy::from_bytes(&plain, Path::new("plain.onnx")).unwrap();
+    assert_eq!(p.obstacle_lead_s(), 0.0);
+    let led = onnx::export(&weights(), 1, "{}", &[(META_OBSTACLE_LEAD, "0.5".into())]).unwrap();
+    let p = SacPolicy::from_bytes(&led, Path::new("led.onnx")).unwrap();
+    assert_eq!(p.obstacle_lead_s(), 0.5);
+    // The controller asks the coordinator for the same lead.
+    assert_eq!(
+        cdpr_policy::SacController::new(p, 0.2).obstacle_lead_s(),
+        0.5
+    );
+    for bad in ["-0.1", "NaN", "inf", "9", "soon"] {
+        let bytes = onnx::export(&weights(), 1, "{}", &[(META_OBSTACLE_LEAD, bad.into())]).unwrap();
+        let e = SacPolicy::from_bytes(&bytes, Path::new("bad-lead.onnx")).unwrap_err();
+        assert!(matches!(e, PolicyError::Metadata { .. }), "{bad}: {e}");
+        assert!(e.to_string().contains(META_OBSTACLE_LEAD), "{e}");
+    }
+}

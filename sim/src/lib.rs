@@ -16,6 +16,7 @@ pub mod base;
 pub mod bench;
 pub mod collision;
 pub mod geometry;
+pub mod lead;
 pub mod mocap;
 pub mod oac;
 pub mod obstacle;

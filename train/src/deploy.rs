@@ -180,6 +180,7 @@ struct Labeller {
     student: PolicyWeights,
     teacher: Detour,
     hold: HeldDecision,
+    obstacle_lead_s: f64,
     v_max_mps: f64,
     label_within_m: f64,
     out: Arc<Mutex<Vec<Labelled>>>,
@@ -194,11 +195,16 @@ impl AvoidanceController for Labeller {
         true
     }
 
+    fn obstacle_lead_s(&self) -> f64 {
+        self.obstacle_lead_s
+    }
+
     fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {
         let Self {
             student,
             teacher,
             hold,
+            obstacle_lead_s: _,
             v_max_mps,
             label_within_m,
             out,
@@ -217,20 +223,21 @@ impl AvoidanceController for Labeller {
     }
 }
 
-/// Runs `scenario` with `student` in the coordinator; returns the labelled states and the run's
-/// summary.
+/// Runs `scenario` with `student` in the coordinator, deciding and seeing the obstacle as in
+/// the training episodes of `env`; returns the labelled states and the run's summary.
 pub fn rollout(
     scenario: &Scenario,
     student: PolicyWeights,
     teacher: Detour,
-    decision_periods: u32,
+    env: &EnvConfig,
     cfg: &DeployConfig,
 ) -> Result<(Vec<Labelled>, Summary), cdpr_sim::SimError> {
     let out = Arc::new(Mutex::new(Vec::new()));
     let labeller = Labeller {
         student,
         teacher,
-        hold: HeldDecision::new(decision_periods),
+        hold: HeldDecision::new(env.decision_periods),
+        obstacle_lead_s: env.obstacle_lead_s,
         v_max_mps: scenario.params.robot.v_max_mps,
         label_within_m: cfg.label_within_m,
         out: out.clone(),
@@ -366,7 +373,7 @@ mod tests {
         let sac = crate::sac::Sac::new(crate::sac::SacConfig::default(), 1);
         let w = sac.actor.to_weights(&sac.normaliser, 0.2);
         let teacher = Detour::new(DetourConfig::default(), &params.robot);
-        let (labels, summary) = rollout(&s, w, teacher, 5, &cfg).unwrap();
+        let (labels, summary) = rollout(&s, w, teacher, &EnvConfig::default(), &cfg).unwrap();
         assert!(!labels.is_empty(), "{summary:?}");
         for (state, label) in &labels {
             assert!(state.iter().chain(label).all(|v| v.is_finite()));

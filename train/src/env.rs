@@ -33,7 +33,10 @@ use cdpr_proto::msg::ObstacleState;
 use cdpr_proto::params::Params;
 use cdpr_proto::scenario::{ObstacleSpec, PathPoint};
 use cdpr_sim::collision::CollisionKind;
-use cdpr_sim::oac::{ACTION_DIM, Costs, OacState, RewardStage, STATE_DIM, build_state};
+use cdpr_sim::lead::ObstacleLead;
+use cdpr_sim::oac::{
+    ACTION_DIM, Costs, IDX_OBSTACLE, OacState, RewardStage, STATE_DIM, build_state,
+};
 use cdpr_sim::obstacle::Obstacle;
 use cdpr_sim::world::World;
 use glam::{DVec2, DVec3};
@@ -89,6 +92,16 @@ pub struct EnvConfig {
     pub overstretch_m: f64,
     /// Reward added at an overstretch failure (Table I's units, negative).
     pub failure_penalty: f64,
+    /// The obstacle's position in the observation is where it will be this far ahead at its
+    /// velocity estimated from the observations ([`cdpr_sim::lead`]), s; 0: as measured (the
+    /// paper's state). Written out only when set, so that a configuration without it reads
+    /// and records as before.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub obstacle_lead_s: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Default for EnvConfig {
@@ -113,6 +126,7 @@ impl Default for EnvConfig {
             a_max_range_mps2: [0.7, 1.3],
             overstretch_m: 0.005,
             failure_penalty: -3000.0,
+            obstacle_lead_s: 0.0,
         }
     }
 }
@@ -333,6 +347,8 @@ pub struct Env {
     applied: [DVec2; NUM_BASES],
     decisions: u32,
     stats: EpisodeStats,
+    /// The obstacle's velocity from the observations, for the lead.
+    lead: ObstacleLead,
 }
 
 impl Env {
@@ -341,6 +357,7 @@ impl Env {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (layout, world) = Self::draw_clear(&cfg, &params, &mut rng);
         let stats = Self::fresh_stats(&layout);
+        let lead = ObstacleLead::new(cfg.obstacle_lead_s);
         let mut env = Self {
             cfg,
             base_params: params,
@@ -352,6 +369,7 @@ impl Env {
             applied: [DVec2::ZERO; NUM_BASES],
             decisions: 0,
             stats,
+            lead,
         };
         env.restart();
         env
@@ -412,6 +430,7 @@ impl Env {
         self.prev_action = [0.0; ACTION_DIM];
         self.applied = [DVec2::ZERO; NUM_BASES];
         self.decisions = 0;
+        self.lead.reset();
         self.stats = Self::fresh_stats(&self.layout);
         self.stats.min_target_distance_m = self.target_distance_m();
     }
@@ -468,7 +487,9 @@ impl Env {
         build_state(&snap, self.layout.target, &self.prev_action, Some(&o))
     }
 
-    /// The state the policy sees: [`Env::state`] with observation noise on every position.
+    /// The state the policy sees: [`Env::state`] with observation noise on every position, and
+    /// the obstacle led by [`EnvConfig::obstacle_lead_s`] at the velocity of its noisy
+    /// observations. Call it once per decision: each call is a measurement for the lead.
     pub fn observe(&mut self) -> [f32; STATE_DIM] {
         let mut s = self.state();
         let std = self.cfg.obs_noise_std_m;
@@ -479,6 +500,16 @@ impl Env {
             for v in s.0[..18].iter_mut() {
                 *v += n.sample(&mut self.rng);
             }
+        }
+        if self.lead.lead_s() > 0.0 {
+            // The obstacle as measured, in F_I (the state holds it relative to the MP).
+            let mut seen = self.obstacle();
+            let o = IDX_OBSTACLE;
+            seen.p = self.world.platform().p + DVec3::new(s.0[o], s.0[o + 1], s.0[o + 2]);
+            self.lead.observe(self.world.time_s(), &seen);
+            let shift = self.lead.led(&seen).p - seen.p;
+            s.0[o] += shift.x;
+            s.0[o + 1] += shift.y;
         }
         s.to_f32()
     }

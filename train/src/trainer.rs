@@ -286,14 +286,19 @@ impl TrainConfig {
         self.deploy.validate()
     }
 
-    /// A resumed run's next phase: takes the teacher and the imitation's and behaviour
-    /// cloning's settings from `next` (what a `--config` file sets when it resumes a
-    /// checkpoint), keeping the rest (networks, environments, seed) as trained. Returns whether
-    /// the teacher or the output gain changed (its best evaluation then imitated another
-    /// teacher, or was of another deployed policy).
+    /// A resumed run's next phase: takes the teacher, the obstacle's lead in the observation
+    /// and the imitation's and behaviour cloning's settings from `next` (what a `--config` file
+    /// sets when it resumes a checkpoint), keeping the rest (networks, episodes, seed) as
+    /// trained. Returns whether the teacher, the lead or the output gain changed (its best
+    /// evaluation then imitated another teacher, saw other states, or was of another deployed
+    /// policy).
     pub fn take_phase(&mut self, next: &TrainConfig) -> bool {
-        let changed = self.detour != next.detour || self.output_gain != next.output_gain;
+        let changed = self.detour != next.detour
+            || self.output_gain != next.output_gain
+            || self.env.obstacle_lead_s != next.env.obstacle_lead_s;
         self.detour = next.detour.clone();
+        // What the policy sees of the obstacle (the episodes themselves stay the run's).
+        self.env.obstacle_lead_s = next.env.obstacle_lead_s;
         self.imitation_updates = next.imitation_updates;
         self.imitation_lr = next.imitation_lr;
         self.over_label_weight = next.over_label_weight;
@@ -1003,7 +1008,7 @@ impl Trainer {
             &scenario,
             self.weights(),
             teacher,
-            self.cfg.env.decision_periods,
+            &self.cfg.env,
             &self.cfg.deploy,
         );
         let (labels, summary) = match result {

@@ -188,3 +188,65 @@ fn every_episode_starts_clear_of_the_obstacle() {
     let c = closest(EnvConfig::default().min_start_clearance_m);
     assert!(c >= 0.05, "closest start {c} m");
 }
+
+#[test]
+fn a_lead_shows_a_moving_obstacle_ahead_of_its_motion_and_a_still_one_where_it_is() {
+    let led_cfg = EnvConfig {
+        obstacle_lead_s: 0.5,
+        ..EnvConfig::default().nominal()
+    };
+    let (mut moving, mut still) = (0, 0);
+    for k in 0..40 {
+        let seed = episode_seed(3, k);
+        let mut plain = Env::new(
+            EnvConfig::default().nominal(),
+            Params::default(),
+            RewardStage::Two,
+            seed,
+        );
+        let mut led = Env::new(led_cfg.clone(), Params::default(), RewardStage::Two, seed);
+        // The lead changes what the policy sees, never the episode.
+        assert_eq!(plain.layout(), led.layout());
+        let path = led.layout().obstacle.path.clone();
+        for _ in 0..3 {
+            plain.observe();
+            led.observe();
+            let hold = [0.0; 8];
+            assert_eq!(plain.step(&hold), led.step(&hold));
+        }
+        let (a, b) = (plain.observe(), led.observe());
+        let shift = DVec2::new(f64::from(b[15] - a[15]), f64::from(b[16] - a[16]));
+        assert_eq!(a[17], b[17]);
+        assert_eq!(a[..15], b[..15]);
+        let t = led.world().time_s();
+        let walking = path.len() > 1 && t < path[1].t_s - 0.2;
+        if walking {
+            let (p0, p1) = (DVec2::from(path[0].xy), DVec2::from(path[1].xy));
+            let v = (p1 - p0) / (path[1].t_s - path[0].t_s);
+            assert!((shift - v * 0.5).length() < 1e-5, "{shift} vs {}", v * 0.5);
+            moving += 1;
+        } else if path.len() == 1 {
+            assert!(shift.length() < 1e-6, "{shift}");
+            still += 1;
+        }
+    }
+    assert!(moving > 5 && still > 5, "{moving} moving, {still} standing");
+}
+
+#[test]
+fn the_lead_is_recorded_only_where_it_is_set() {
+    // A configuration without it (the committed model's) writes and reads as before.
+    let plain = serde_json::to_string(&EnvConfig::default()).unwrap();
+    assert!(!plain.contains("obstacle_lead_s"), "{plain}");
+    let led = EnvConfig {
+        obstacle_lead_s: 0.5,
+        ..EnvConfig::default()
+    };
+    let text = serde_json::to_string(&led).unwrap();
+    assert!(text.contains("\"obstacle_lead_s\":0.5"), "{text}");
+    assert_eq!(serde_json::from_str::<EnvConfig>(&text).unwrap(), led);
+    assert_eq!(
+        serde_json::from_str::<EnvConfig>(&plain).unwrap(),
+        EnvConfig::default()
+    );
+}

@@ -310,6 +310,13 @@ fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
     other.detour.over = !other.detour.over;
     assert!(trained.take_phase(&other), "another teacher");
     assert_eq!(trained.detour, other.detour);
+    let mut led = other.clone();
+    led.env.obstacle_lead_s = 0.5;
+    led.env.obstacle_height_m = [0.5, 0.6];
+    assert!(trained.take_phase(&led), "another view of the obstacle");
+    assert_eq!(trained.env.obstacle_lead_s, 0.5);
+    // The episodes stay the run's.
+    assert_eq!(trained.env.obstacle_height_m, tiny(2).env.obstacle_height_m);
 }
 
 /// `cfg`'s validation error, checked to name `field`.
