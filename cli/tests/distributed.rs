@@ -104,12 +104,14 @@ fn lockstep_runs_equal_in_process_runs_and_avoid_the_papers_obstacles() {
 
 /// The learned-policy path (ONNX file -> tract -> SacController -> fusion) behaves the same in
 /// the coordinator node as in process. The policy is a seeded, untrained network exported the
-/// way `cdpr train` exports: what is checked is the plumbing, not the avoidance.
+/// way `cdpr train` exports, with the obstacle led as the committed policy's: what is checked is
+/// the plumbing (the lead included: the obstacle moves in first), not the avoidance.
 #[test]
 fn a_learned_policy_runs_the_same_in_lockstep_and_in_process() {
     let sac = cdpr_train::sac::Sac::new(Default::default(), 7);
     let w = sac.actor.to_weights(&sac.normaliser, 0.2);
-    let bytes = cdpr_policy::onnx::export(&w, 5, "{}", &[]).unwrap();
+    let lead = [(cdpr_policy::onnx::META_OBSTACLE_LEAD, "0.5".to_string())];
+    let bytes = cdpr_policy::onnx::export(&w, 5, "{}", &lead).unwrap();
     let model = std::env::temp_dir().join(format!("cdpr-dist-{}-policy.onnx", std::process::id()));
     std::fs::write(&model, bytes).unwrap();
     let path = root().join("scenarios/high-obstacle.toml");
@@ -117,6 +119,7 @@ fn a_learned_policy_runs_the_same_in_lockstep_and_in_process() {
     let (dist, dist_trace) = distributed_with(&path, "sac", &["--model", &m]);
     let scenario = Scenario::from_file(&path).unwrap();
     let c = cdpr_policy::SacController::load(&model, 0.2).unwrap();
+    assert_eq!(c.policy().obstacle_lead_s(), 0.5);
     let local =
         cdpr_coordinator::in_process::run_with(&scenario, Some(Box::new(c)), true, |_| {}).unwrap();
     std::fs::remove_file(&model).ok();

@@ -480,7 +480,8 @@ impl Env {
         self.world.obstacles()[0]
     }
 
-    /// The exact state (no noise), as the coordinator would build it.
+    /// The exact state (no noise, the obstacle where it is), as the coordinator builds it for a
+    /// controller without a lead; the costs are taken on it.
     pub fn state(&self) -> OacState {
         let snap = self.world.snapshot();
         let o = self.obstacle();
