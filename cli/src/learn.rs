@@ -345,8 +345,9 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
                 "--obstacle-lead-s: a policy sees the obstacle as it was trained (its file says how)"
             );
         }
-        if !(lead.is_finite() && lead >= 0.0) {
-            bail!("--obstacle-lead-s {lead}: expected a lead of 0 s or more");
+        let max = cdpr_sim::lead::MAX_LEAD_S;
+        if !(0.0..=max).contains(&lead) {
+            bail!("--obstacle-lead-s {lead}: expected a lead of 0-{max} s");
         }
         env_cfg.obstacle_lead_s = lead;
     }

@@ -27,8 +27,6 @@ pub const META_DECISION: &str = "cdpr.decision_periods";
 /// Metadata key: how far ahead the obstacle's position in the state was led in training, s
 /// (`cdpr_sim::lead`; absent: 0, the position as measured).
 pub const META_OBSTACLE_LEAD: &str = "cdpr.obstacle_lead_s";
-/// The longest lead a file may ask for, s.
-pub const MAX_OBSTACLE_LEAD_S: f64 = 5.0;
 /// Metadata key: the training configuration, JSON.
 pub const META_TRAINING: &str = "cdpr.training_config";
 /// Input name of the contract.

@@ -15,10 +15,9 @@ use tract_onnx::prelude::*;
 use tract_onnx::tract_core::dims;
 use tract_onnx::tract_core::internal::DimLike;
 
-use crate::onnx::{
-    MAX_OBSTACLE_LEAD_S, META_DECISION, META_LAYOUT, META_OBSTACLE_LEAD, META_TRAINING,
-    read_metadata,
-};
+use cdpr_sim::lead::MAX_LEAD_S;
+
+use crate::onnx::{META_DECISION, META_LAYOUT, META_OBSTACLE_LEAD, META_TRAINING, read_metadata};
 
 /// Why a policy file was refused or failed to run.
 #[derive(Debug, thiserror::Error)]
@@ -146,10 +145,10 @@ impl SacPolicy {
             Some(v) => v
                 .parse()
                 .ok()
-                .filter(|s: &f64| (0.0..=MAX_OBSTACLE_LEAD_S).contains(s))
+                .filter(|s: &f64| (0.0..=MAX_LEAD_S).contains(s))
                 .ok_or_else(|| {
                     meta_err(format!(
-                        "`{META_OBSTACLE_LEAD}` = {v:?}: not a lead of 0-{MAX_OBSTACLE_LEAD_S} s"
+                        "`{META_OBSTACLE_LEAD}` = {v:?}: not a lead of 0-{MAX_LEAD_S} s"
                     ))
                 })?,
             None => 0.0,

@@ -21,6 +21,9 @@ use glam::DVec2;
 /// that a stopping obstacle is seen to stop within 0.2 s.
 pub const WINDOW_S: f64 = 0.2;
 
+/// The longest lead a configuration or a policy file may ask for, s.
+pub const MAX_LEAD_S: f64 = 5.0;
+
 /// A velocity above this is taken as a measurement error and clamped, m/s (the training
 /// obstacles move at up to 0.2 m/s).
 pub const MAX_SPEED_MPS: f64 = 0.5;

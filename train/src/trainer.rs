@@ -270,6 +270,12 @@ impl TrainConfig {
         check_range("bc_priority.beta", self.bc_priority.beta, 0.0, 1.0)?;
         check_positive("bc_priority.eps", self.bc_priority.eps)?;
         check_range("output_gain", self.output_gain, 0.8, 1.25)?;
+        check_range(
+            "env.obstacle_lead_s",
+            self.env.obstacle_lead_s,
+            0.0,
+            cdpr_sim::lead::MAX_LEAD_S,
+        )?;
         if let Some(v) = self.sac_start_log_std {
             check_range("sac_start_log_std", v, -20.0, 2.0)?;
         }

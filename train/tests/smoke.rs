@@ -745,3 +745,15 @@ fn the_critic_warm_up_holds_the_policy_and_its_log_std_starts_as_set() {
     };
     refused(bad, "sac_start_log_std");
 }
+
+#[test]
+fn a_lead_outside_what_a_policy_file_may_carry_is_refused() {
+    for bad in [-0.1, f64::NAN, 6.0] {
+        let mut cfg = tiny(2);
+        cfg.env.obstacle_lead_s = bad;
+        refused(cfg, "env.obstacle_lead_s");
+    }
+    let mut cfg = tiny(2);
+    cfg.env.obstacle_lead_s = 0.5;
+    assert!(cfg.validate().is_ok());
+}
