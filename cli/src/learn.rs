@@ -345,10 +345,7 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
                 "--obstacle-lead-s: a policy sees the obstacle as it was trained (its file says how)"
             );
         }
-        let max = cdpr_sim::lead::MAX_LEAD_S;
-        if !(0.0..=max).contains(&lead) {
-            bail!("--obstacle-lead-s {lead}: expected a lead of 0-{max} s");
-        }
+        cdpr_proto::error::check_range("--obstacle-lead-s", lead, 0.0, cdpr_sim::lead::MAX_LEAD_S)?;
         env_cfg.obstacle_lead_s = lead;
     }
     if args.nominal {

@@ -66,8 +66,12 @@ impl ObstacleLead {
 
     /// Records a measurement of obstacle `o` at time `t_s`. A measurement of another obstacle,
     /// a non-finite one, or time going backwards starts the history again; one at the time of
-    /// the last replaces it.
+    /// the last replaces it. Without a lead nothing is kept (the coordinator calls this every
+    /// period for every controller).
     pub fn observe(&mut self, t_s: f64, o: &ObstacleState) {
+        if self.lead_s == 0.0 {
+            return;
+        }
         let p = o.p.truncate();
         if !(t_s.is_finite() && p.is_finite()) {
             self.reset();
