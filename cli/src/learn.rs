@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use cdpr_coordinator::avoidance::AvoidanceController;
+use cdpr_coordinator::avoidance::{AvoidanceController, WithLead};
 use cdpr_coordinator::detour::{Detour, DetourConfig};
 use cdpr_coordinator::in_process::ControllerKind;
 use cdpr_policy::{PolicyWeights, SacController, SacPolicy, onnx};
@@ -238,8 +238,9 @@ pub struct EvalArgs {
     pub seed: u64,
     /// Without observation noise, latency and base lag.
     pub nominal: bool,
-    /// The obstacle's lead in the state of a classical controller's episodes, s
-    /// (`EnvConfig::obstacle_lead_s`; a policy's is its file's).
+    /// The obstacle's lead in the state of a classical controller's episodes (or, with
+    /// `--in-coordinator`, in the coordinator's state for it), s (`EnvConfig::obstacle_lead_s`;
+    /// a policy's is its file's).
     pub obstacle_lead_s: Option<f64>,
     /// Progress bar on stderr.
     pub progress: bool,
@@ -249,9 +250,26 @@ pub struct EvalArgs {
 /// training episodes' obstacles, through the full in-process coordinator (TTC, fusion, target
 /// handling) with `args.controller` as its avoidance controller.
 pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<ScenarioOutcome>)> {
-    if args.obstacle_lead_s.is_some() {
-        bail!("--obstacle-lead-s applies to training episodes only, not --in-coordinator");
-    }
+    // A classical controller may see the obstacle led as the policy does (the coordinator leads
+    // it for any controller that asks); a policy's lead is its file's.
+    let lead = match (args.obstacle_lead_s, args.controller) {
+        (None, _) => None,
+        (Some(_), EvalController::Sac) => bail!(
+            "--obstacle-lead-s: a policy sees the obstacle as it was trained (its file says how)"
+        ),
+        (Some(_), EvalController::Ttc) => {
+            bail!("--obstacle-lead-s: the TTC alone has no avoidance controller to lead it for")
+        }
+        (Some(l), _) => {
+            cdpr_proto::error::check_range(
+                "--obstacle-lead-s",
+                l,
+                0.0,
+                cdpr_sim::lead::MAX_LEAD_S,
+            )?;
+            Some(l)
+        }
+    };
     let mut env_cfg = EnvConfig::default();
     // The policy's file, read and checked once; each scenario gets a fresh controller from the
     // same bytes.
@@ -267,7 +285,7 @@ pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<Sc
     let controller = args.controller;
     let mut make =
         move |s: &cdpr_proto::scenario::Scenario| -> Option<Box<dyn AvoidanceController>> {
-            match controller {
+            let c: Option<Box<dyn AvoidanceController>> = match controller {
                 EvalController::Sac => {
                     let p = SacPolicy::from_bytes(&model_bytes, &model)
                         .expect("the same bytes were loaded and checked above");
@@ -278,6 +296,10 @@ pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<Sc
                 EvalController::Detour => {
                     Some(Box::new(Detour::new(detour.clone(), &s.params.robot)))
                 }
+            };
+            match lead {
+                Some(l) => c.map(|c| Box::new(WithLead::new(c, l)) as Box<dyn AvoidanceController>),
+                None => c,
             }
         };
     let label = format!("eval {name} in the coordinator");
@@ -372,6 +394,35 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn in_coordinator(controller: EvalController, lead: Option<f64>) -> Result<usize> {
+        let args = EvalArgs {
+            controller,
+            model: PathBuf::from("no-such-model.onnx"),
+            detour: DetourConfig::default(),
+            episodes: 0,
+            seed: 1,
+            nominal: false,
+            obstacle_lead_s: lead,
+            progress: false,
+        };
+        Ok(eval_in_coordinator(&args)?.1.len())
+    }
+
+    #[test]
+    fn a_lead_inside_the_coordinator_is_for_the_classical_avoidance_controllers_only() {
+        for c in [EvalController::Detour, EvalController::Apf] {
+            assert_eq!(in_coordinator(c, Some(0.5)).unwrap(), 0);
+        }
+        let err = in_coordinator(EvalController::Sac, Some(0.5)).unwrap_err();
+        assert!(format!("{err:#}").contains("its file"), "{err:#}");
+        let err = in_coordinator(EvalController::Ttc, Some(0.5)).unwrap_err();
+        assert!(format!("{err:#}").contains("TTC alone"), "{err:#}");
+        let err = in_coordinator(EvalController::Detour, Some(9.0)).unwrap_err();
+        assert!(format!("{err:#}").contains("--obstacle-lead-s"), "{err:#}");
+        let err = in_coordinator(EvalController::Detour, Some(f64::NAN)).unwrap_err();
+        assert!(format!("{err:#}").contains("--obstacle-lead-s"), "{err:#}");
+    }
 
     #[test]
     fn export_writes_the_checkpoints_policy_and_refuses_a_bad_file() {

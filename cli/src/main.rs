@@ -214,7 +214,8 @@ enum Command {
         #[arg(long)]
         nominal: bool,
         /// For apf, ttc and detour: the obstacle's position in the state led this far ahead at
-        /// its estimated velocity, s (a policy's lead is the one in its file).
+        /// its estimated velocity, s (a policy's lead is the one in its file). With
+        /// `--in-coordinator`, for apf and detour (the coordinator leads the obstacle for them).
         #[arg(long)]
         obstacle_lead_s: Option<f64>,
         /// Instead of training episodes: random scenarios like the paper's experiments (a

@@ -34,6 +34,41 @@ pub trait AvoidanceController: Send {
     }
 }
 
+/// Any avoidance controller seeing the obstacle led `lead_s` ahead of its measured motion
+/// (`cdpr_sim::lead`), as a policy trained with that lead does: the coordinator asks
+/// [`AvoidanceController::obstacle_lead_s`] and leads the state's obstacle. For the teacher
+/// inside the coordinator as its students see the obstacle (`cdpr eval --in-coordinator
+/// --controller detour --obstacle-lead-s L`).
+pub struct WithLead {
+    inner: Box<dyn AvoidanceController>,
+    lead_s: f64,
+}
+
+impl WithLead {
+    /// `inner` with the lead `lead_s`, s (the caller checks its range).
+    pub fn new(inner: Box<dyn AvoidanceController>, lead_s: f64) -> Self {
+        Self { inner, lead_s }
+    }
+}
+
+impl AvoidanceController for WithLead {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {
+        self.inner.act(state)
+    }
+    fn reset(&mut self) {
+        self.inner.reset()
+    }
+    fn targets_beyond_obstacles(&self) -> bool {
+        self.inner.targets_beyond_obstacles()
+    }
+    fn obstacle_lead_s(&self) -> f64 {
+        self.lead_s
+    }
+}
+
 /// The action vector of the ONNX contract (base 1 x, base 1 y, ..., base 4 y).
 pub fn to_action(v: &[DVec2; NUM_BASES]) -> [f64; ACTION_DIM] {
     std::array::from_fn(|k| if k % 2 == 0 { v[k / 2].x } else { v[k / 2].y })
@@ -355,6 +390,22 @@ mod tests {
             diameter_m: 0.32,
             height_m: h,
         }
+    }
+
+    #[test]
+    fn a_controller_with_a_lead_acts_as_it_would_and_asks_for_the_lead() {
+        let robot = RobotParams::default();
+        let mut plain = Apf::new(ApfConfig::default(), &robot);
+        let mut led = WithLead::new(Box::new(Apf::new(ApfConfig::default(), &robot)), 0.5);
+        assert_eq!(plain.obstacle_lead_s(), 0.0);
+        assert_eq!(led.obstacle_lead_s(), 0.5);
+        assert_eq!(led.name(), "apf");
+        assert_eq!(
+            led.targets_beyond_obstacles(),
+            plain.targets_beyond_obstacles()
+        );
+        let s = state(DVec3::new(1.5, 0.0, 0.0), obstacle(0.8, 0.05, 0.5));
+        assert_eq!(led.act(&s), plain.act(&s));
     }
 
     #[test]

@@ -1,0 +1,19 @@
+//! Writes one of `cdpr eval --in-coordinator`'s random scenarios as a scenario file, to run it
+//! on its own (`cdpr run FILE --in-process --plot ...`) and see how a failure happens:
+//! `cargo run --release -p cdpr-train --example deploy_scenario -- SEED INDEX > FILE.toml`.
+//! The episodes of the evaluation use the default `DeployConfig` and `EnvConfig`, as here.
+
+use cdpr_train::deploy::{DeployConfig, random_scenario};
+use cdpr_train::env::{EnvConfig, episode_seed};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let seed: u64 = args.get(1).map_or(Ok(2027), |s| s.parse())?;
+    let index: u64 = args.get(2).map_or(Ok(0), |s| s.parse())?;
+    let mut rng = ChaCha8Rng::seed_from_u64(episode_seed(seed, index));
+    let scenario = random_scenario(&DeployConfig::default(), &EnvConfig::default(), &mut rng)?;
+    print!("{}", toml::to_string(&scenario)?);
+    Ok(())
+}
