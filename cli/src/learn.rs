@@ -246,6 +246,18 @@ pub struct EvalArgs {
     pub progress: bool,
 }
 
+/// `--obstacle-lead-s` for a classical controller, checked: at most `cdpr_sim::lead::MAX_LEAD_S`;
+/// refused for a policy, which sees the obstacle as it was trained (its file says how).
+fn classical_lead(lead_s: f64, controller: EvalController) -> Result<f64> {
+    if controller == EvalController::Sac {
+        bail!(
+            "--obstacle-lead-s: a policy sees the obstacle as it was trained (its file says how)"
+        );
+    }
+    cdpr_proto::error::check_range("--obstacle-lead-s", lead_s, 0.0, cdpr_sim::lead::MAX_LEAD_S)?;
+    Ok(lead_s)
+}
+
 /// `cdpr eval --in-coordinator`: random scenarios like the paper's experiments, with the
 /// training episodes' obstacles, through the full in-process coordinator (TTC, fusion, target
 /// handling) with `args.controller` as its avoidance controller.
@@ -254,21 +266,10 @@ pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<Sc
     // it for any controller that asks); a policy's lead is its file's.
     let lead = match (args.obstacle_lead_s, args.controller) {
         (None, _) => None,
-        (Some(_), EvalController::Sac) => bail!(
-            "--obstacle-lead-s: a policy sees the obstacle as it was trained (its file says how)"
-        ),
         (Some(_), EvalController::Ttc) => {
             bail!("--obstacle-lead-s: the TTC alone has no avoidance controller to lead it for")
         }
-        (Some(l), _) => {
-            cdpr_proto::error::check_range(
-                "--obstacle-lead-s",
-                l,
-                0.0,
-                cdpr_sim::lead::MAX_LEAD_S,
-            )?;
-            Some(l)
-        }
+        (Some(l), c) => Some(classical_lead(l, c)?),
     };
     let mut env_cfg = EnvConfig::default();
     // The policy's file, read and checked once; each scenario gets a fresh controller from the
@@ -362,13 +363,7 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
         )),
     };
     if let Some(lead) = args.obstacle_lead_s {
-        if args.controller == EvalController::Sac {
-            bail!(
-                "--obstacle-lead-s: a policy sees the obstacle as it was trained (its file says how)"
-            );
-        }
-        cdpr_proto::error::check_range("--obstacle-lead-s", lead, 0.0, cdpr_sim::lead::MAX_LEAD_S)?;
-        env_cfg.obstacle_lead_s = lead;
+        env_cfg.obstacle_lead_s = classical_lead(lead, args.controller)?;
     }
     if args.nominal {
         env_cfg = env_cfg.nominal();
@@ -422,6 +417,31 @@ mod tests {
         assert!(format!("{err:#}").contains("--obstacle-lead-s"), "{err:#}");
         let err = in_coordinator(EvalController::Detour, Some(f64::NAN)).unwrap_err();
         assert!(format!("{err:#}").contains("--obstacle-lead-s"), "{err:#}");
+    }
+
+    #[test]
+    fn a_lead_on_the_training_episodes_is_for_the_classical_controllers_only() {
+        let args = |controller, lead| EvalArgs {
+            controller,
+            model: Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/oac.onnx"),
+            detour: DetourConfig::default(),
+            episodes: 0,
+            seed: 1,
+            nominal: false,
+            obstacle_lead_s: Some(lead),
+            progress: false,
+        };
+        for c in [
+            EvalController::Detour,
+            EvalController::Apf,
+            EvalController::Ttc,
+        ] {
+            assert_eq!(eval(&args(c, 0.5)).unwrap().1.len(), 0);
+            let err = eval(&args(c, -0.1)).unwrap_err();
+            assert!(format!("{err:#}").contains("--obstacle-lead-s"), "{err:#}");
+        }
+        let err = eval(&args(EvalController::Sac, 0.5)).unwrap_err();
+        assert!(format!("{err:#}").contains("its file"), "{err:#}");
     }
 
     #[test]

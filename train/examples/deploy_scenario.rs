@@ -1,7 +1,8 @@
 //! Writes one of `cdpr eval --in-coordinator`'s random scenarios as a scenario file, to run it
 //! on its own (`cdpr run FILE --in-process --plot ...`) and see how a failure happens:
 //! `cargo run --release -p cdpr-train --example deploy_scenario -- SEED INDEX > FILE.toml`.
-//! The episodes of the evaluation use the default `DeployConfig` and `EnvConfig`, as here.
+//! The evaluation draws its scenarios with the default `DeployConfig` and the obstacle ranges of
+//! the policy's `EnvConfig`, the defaults for the committed policy, as here.
 
 use cdpr_train::deploy::{DeployConfig, random_scenario};
 use cdpr_train::env::{EnvConfig, episode_seed};
