@@ -246,6 +246,25 @@ pub struct EvalArgs {
     pub progress: bool,
 }
 
+/// Why the TTC alone takes no `--obstacle-lead-s`.
+const NOTHING_TO_LEAD: &str =
+    "--obstacle-lead-s: the TTC alone has no avoidance controller to lead it for";
+
+/// The avoidance controller of an in-process run (`cdpr run --obstacle-lead-s`) seeing the
+/// obstacle led `lead_s` ahead ([`classical_lead`]); the TTC alone (`None`) has none to lead it
+/// for.
+pub fn led_avoidance(
+    avoidance: Option<Box<dyn AvoidanceController>>,
+    lead_s: f64,
+    controller: EvalController,
+) -> Result<Box<dyn AvoidanceController>> {
+    let lead_s = classical_lead(lead_s, controller)?;
+    match avoidance {
+        Some(a) => Ok(Box::new(WithLead::new(a, lead_s))),
+        None => bail!(NOTHING_TO_LEAD),
+    }
+}
+
 /// `--obstacle-lead-s` for a classical controller, checked: at most `cdpr_sim::lead::MAX_LEAD_S`;
 /// refused for a policy, which sees the obstacle as it was trained (its file says how).
 fn classical_lead(lead_s: f64, controller: EvalController) -> Result<f64> {
@@ -266,9 +285,7 @@ pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<Sc
     // it for any controller that asks); a policy's lead is its file's.
     let lead = match (args.obstacle_lead_s, args.controller) {
         (None, _) => None,
-        (Some(_), EvalController::Ttc) => {
-            bail!("--obstacle-lead-s: the TTC alone has no avoidance controller to lead it for")
-        }
+        (Some(_), EvalController::Ttc) => bail!(NOTHING_TO_LEAD),
         (Some(l), c) => Some(classical_lead(l, c)?),
     };
     let mut env_cfg = EnvConfig::default();
@@ -442,6 +459,26 @@ mod tests {
         }
         let err = eval(&args(EvalController::Sac, 0.5)).unwrap_err();
         assert!(format!("{err:#}").contains("its file"), "{err:#}");
+    }
+
+    #[test]
+    fn an_in_process_run_leads_the_obstacle_for_a_classical_controller_only() {
+        let robot = Params::default().robot;
+        let detour = || -> Option<Box<dyn AvoidanceController>> {
+            Some(Box::new(Detour::new(DetourConfig::default(), &robot)))
+        };
+        let led = led_avoidance(detour(), 0.5, EvalController::Detour).unwrap();
+        assert_eq!((led.name(), led.obstacle_lead_s()), ("detour", 0.5));
+        let err = led_avoidance(None, 0.5, EvalController::Ttc).err().unwrap();
+        assert!(format!("{err:#}").contains("TTC alone"), "{err:#}");
+        let err = led_avoidance(detour(), 0.5, EvalController::Sac)
+            .err()
+            .unwrap();
+        assert!(format!("{err:#}").contains("its file"), "{err:#}");
+        let err = led_avoidance(detour(), 6.0, EvalController::Detour)
+            .err()
+            .unwrap();
+        assert!(format!("{err:#}").contains("--obstacle-lead-s"), "{err:#}");
     }
 
     #[test]

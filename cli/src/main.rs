@@ -58,6 +58,16 @@ impl ControllerArg {
         }
     }
 
+    /// The same controller as `cdpr eval` names it.
+    fn eval_kind(self) -> EvalController {
+        match self {
+            ControllerArg::Ttc => EvalController::Ttc,
+            ControllerArg::Apf => EvalController::Apf,
+            ControllerArg::Sac => EvalController::Sac,
+            ControllerArg::Detour => EvalController::Detour,
+        }
+    }
+
     /// The avoidance controller for an in-process run.
     fn avoidance(
         self,
@@ -139,6 +149,11 @@ enum Command {
         /// Settings of `--controller detour` (TOML of `DetourConfig`; default: its defaults).
         #[arg(long)]
         detour_config: Option<PathBuf>,
+        /// For `--controller apf` or `detour` in process: the obstacle in the avoidance
+        /// controller's state led this far ahead at its estimated velocity, s, as a policy
+        /// trained with that lead sees it (a policy's lead is the one in its file).
+        #[arg(long)]
+        obstacle_lead_s: Option<f64>,
         /// Write the summary JSON here (it is printed on stdout too).
         #[arg(long)]
         summary: Option<PathBuf>,
@@ -298,6 +313,7 @@ fn main() -> Result<()> {
             controller,
             model,
             detour_config,
+            obstacle_lead_s,
             summary,
             plot,
             telemetry,
@@ -305,6 +321,9 @@ fn main() -> Result<()> {
             quiet,
         } => {
             let controller = controller.unwrap_or_else(default_controller);
+            if distributed && obstacle_lead_s.is_some() {
+                bail!("--obstacle-lead-s: for in-process runs only");
+            }
             if distributed {
                 return run_distributed(
                     &scenario,
@@ -318,7 +337,15 @@ fn main() -> Result<()> {
             }
             let scenario = Scenario::from_file(&scenario)?;
             let keep_trace = plot.is_some() || trace.is_some();
-            let avoidance = controller.avoidance(&scenario, &model, detour_config.as_deref())?;
+            let mut avoidance =
+                controller.avoidance(&scenario, &model, detour_config.as_deref())?;
+            if let Some(lead) = obstacle_lead_s {
+                avoidance = Some(learn::led_avoidance(
+                    avoidance,
+                    lead,
+                    controller.eval_kind(),
+                )?);
+            }
             let out = run_in_process(&scenario, avoidance, keep_trace, !quiet)?;
             if let Some(p) = &trace {
                 write(
