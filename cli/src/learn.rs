@@ -9,6 +9,7 @@ use cdpr_coordinator::detour::{Detour, DetourConfig};
 use cdpr_coordinator::in_process::ControllerKind;
 use cdpr_policy::{PolicyWeights, SacController, SacPolicy, onnx};
 use cdpr_proto::params::Params;
+use cdpr_sim::over::OverConfig;
 use cdpr_train::deploy::{
     CoordinatorReport, DeployConfig, ScenarioOutcome, evaluate_in_coordinator,
 };
@@ -63,6 +64,12 @@ pub fn export_model(
         extra.push((
             cdpr_policy::onnx::META_OBSTACLE_LEAD,
             cfg.env.obstacle_lead_s.to_string(),
+        ));
+    }
+    if let Some(over) = &cfg.env.over {
+        extra.push((
+            cdpr_policy::onnx::META_OVER_CHOICE,
+            serde_json::to_string(over)?,
         ));
     }
     let bytes = onnx::export(w, cfg.env.decision_periods, &json, &extra)
@@ -381,6 +388,10 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
     };
     if let Some(lead) = args.obstacle_lead_s {
         env_cfg.obstacle_lead_s = classical_lead(lead, args.controller)?;
+    }
+    if args.controller == EvalController::Detour && args.detour.over_told {
+        // A teacher told the choice through the target's height: the episodes make it.
+        env_cfg.over.get_or_insert_with(OverConfig::default);
     }
     if args.nominal {
         env_cfg = env_cfg.nominal();

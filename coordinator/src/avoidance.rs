@@ -9,6 +9,7 @@ use cdpr_proto::frames::nominal_direction;
 use cdpr_proto::params::RobotParams;
 use cdpr_sim::base::clamp_norm;
 use cdpr_sim::oac::{ACTION_DIM, OacState};
+use cdpr_sim::over::OverConfig;
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
@@ -31,6 +32,12 @@ pub trait AvoidanceController: Send {
     /// the controller was trained with; 0, the position as measured, for the others.
     fn obstacle_lead_s(&self) -> f64 {
         0.0
+    }
+    /// The choice of passing over the controller was trained with (`cdpr_sim::over`): the
+    /// coordinator makes it and raises the avoidance target over an obstacle chosen to be
+    /// passed over. `None` (the others): the target stays level.
+    fn over_choice(&self) -> Option<OverConfig> {
+        None
     }
 }
 
@@ -66,6 +73,9 @@ impl AvoidanceController for WithLead {
     }
     fn obstacle_lead_s(&self) -> f64 {
         self.lead_s
+    }
+    fn over_choice(&self) -> Option<OverConfig> {
+        self.inner.over_choice()
     }
 }
 

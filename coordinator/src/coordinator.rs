@@ -13,6 +13,7 @@ use cdpr_proto::{NUM_BASES, Params};
 use cdpr_sim::base::clamp_norm;
 use cdpr_sim::lead::ObstacleLead;
 use cdpr_sim::oac::{ACTION_DIM, build_state, nearest_obstacle};
+use cdpr_sim::over::OverChoice;
 use glam::DVec2;
 
 use crate::avoidance::{AvoidanceController, to_action};
@@ -49,6 +50,8 @@ pub struct Coordinator {
     prev_action: [f64; ACTION_DIM],
     /// The obstacle's velocity from the snapshots, for the lead the avoidance controller asks for.
     lead: ObstacleLead,
+    /// The choice of passing over, for an avoidance controller trained with it.
+    over: Option<OverChoice>,
 }
 
 impl Coordinator {
@@ -61,6 +64,10 @@ impl Coordinator {
         avoidance: Option<Box<dyn AvoidanceController>>,
     ) -> Self {
         let lead = ObstacleLead::new(avoidance.as_ref().map_or(0.0, |a| a.obstacle_lead_s()));
+        let over = avoidance
+            .as_ref()
+            .and_then(|a| a.over_choice())
+            .map(|c| OverChoice::new(c, &params.robot));
         Self {
             params: params.clone(),
             ttc,
@@ -68,6 +75,7 @@ impl Coordinator {
             avoidance,
             prev_action: [0.0; ACTION_DIM],
             lead,
+            over,
         }
     }
 
@@ -99,7 +107,19 @@ impl Coordinator {
             .as_ref()
             .is_some_and(|a| a.targets_beyond_obstacles())
         {
-            self.target.avoidance_target(&target, &snap.obstacles)
+            let (p, beyond) = self
+                .target
+                .avoidance_target_beyond(&target, &snap.obstacles);
+            // The choice of passing over is made for the obstacle the target lies beyond, on
+            // its measured position, and shown in the target's height.
+            match (&mut self.over, beyond) {
+                (Some(over), Some(i)) => {
+                    let o = &snap.obstacles[i];
+                    over.observe(snap.t_s, snap.mp, p, o);
+                    over.target_for(p, o)
+                }
+                _ => p,
+            }
         } else {
             target.p
         };
@@ -156,9 +176,12 @@ mod tests {
 
     use super::*;
 
-    /// Holds still and records the obstacle of every state it is given.
+    /// Holds still and records the obstacle (or, with `targets`, the target) of every state it
+    /// is given.
     struct Recorder {
         lead_s: f64,
+        over: Option<cdpr_sim::over::OverConfig>,
+        targets: bool,
         seen: Arc<Mutex<Vec<DVec3>>>,
     }
 
@@ -169,23 +192,94 @@ mod tests {
         fn obstacle_lead_s(&self) -> f64 {
             self.lead_s
         }
+        fn targets_beyond_obstacles(&self) -> bool {
+            self.targets
+        }
+        fn over_choice(&self) -> Option<cdpr_sim::over::OverConfig> {
+            self.over.clone()
+        }
         fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {
-            self.seen.lock().unwrap().push(state.obstacle());
+            let seen = if self.targets {
+                state.target()
+            } else {
+                state.obstacle()
+            };
+            self.seen.lock().unwrap().push(seen);
             [DVec2::ZERO; NUM_BASES]
         }
+    }
+
+    fn straight() -> Scenario {
+        Scenario::from_file(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../scenarios/straight.toml"
+        )))
+        .unwrap()
+    }
+
+    fn snapshot(k: u32, obstacle: ObstacleState) -> StateSnapshot {
+        StateSnapshot {
+            schema: SCHEMA_VERSION,
+            seq: u64::from(k),
+            t_s: 0.02 * f64::from(k),
+            mp: DVec3::new(0.0, 0.0, 0.263),
+            bases: std::array::from_fn(|i| {
+                (cdpr_proto::frames::nominal_direction(i) * 0.29).extend(0.0)
+            }),
+            obstacles: vec![obstacle],
+        }
+    }
+
+    /// The heights (F_I) of the targets a controller saw over 1 s with a standing obstacle of
+    /// height `h` 1 m ahead on the path: the first and the last.
+    fn target_heights(h: f64, over: Option<cdpr_sim::over::OverConfig>) -> (f64, f64) {
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let recorder = Recorder {
+            lead_s: 0.0,
+            over,
+            targets: true,
+            seen: seen.clone(),
+        };
+        let mut c = Coordinator::for_scenario_with(&straight(), Some(Box::new(recorder)));
+        let o = ObstacleState {
+            id: 0,
+            p: DVec3::new(1.0, 0.0, 0.0),
+            diameter_m: 0.32,
+            height_m: h,
+        };
+        for k in 0..=50 {
+            c.cycle(&snapshot(k, o));
+        }
+        let seen = seen.lock().unwrap();
+        // F_M: the MP stands at 0.263 m.
+        (seen[0].z + 0.263, seen.last().unwrap().z + 0.263)
+    }
+
+    #[test]
+    fn a_controller_trained_with_the_choice_of_passing_over_sees_the_target_raised_over_a_low_obstacle()
+     {
+        let over = Some(cdpr_sim::over::OverConfig::default());
+        // Level until the obstacle has stood still for 0.5 s, then at the height of the pass:
+        // the MP's bottom 10 cm over the top.
+        let (first, last) = target_heights(0.33, over.clone());
+        assert!((first - 0.263).abs() < 1e-3, "{first}");
+        assert!((last - (0.33 + 0.05 + 0.10)).abs() < 1e-9, "{last}");
+        // A high obstacle is gone round, and a controller without the choice sees it level.
+        let (_, high) = target_heights(0.92, over);
+        assert!((high - 0.263).abs() < 1e-3, "{high}");
+        let (_, without) = target_heights(0.33, None);
+        assert!((without - 0.263).abs() < 1e-3, "{without}");
     }
 
     /// The obstacle (F_M) the controller saw last and the fusion weight, after 0.6 s of an
     /// obstacle walking at 0.1 m/s along +y, 0.6 m ahead of the MP.
     fn after_a_walk(lead_s: f64) -> (DVec3, f64) {
-        let scenario = Scenario::from_file(std::path::Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../scenarios/straight.toml"
-        )))
-        .unwrap();
+        let scenario = straight();
         let seen = Arc::new(Mutex::new(Vec::new()));
         let recorder = Recorder {
             lead_s,
+            over: None,
+            targets: false,
             seen: seen.clone(),
         };
         let mut c = Coordinator::for_scenario_with(&scenario, Some(Box::new(recorder)));

@@ -38,6 +38,7 @@
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::params::RobotParams;
 use cdpr_sim::oac::OacState;
+use cdpr_sim::over::OverConfig;
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
@@ -74,6 +75,13 @@ pub struct DetourConfig {
     pub commit_speed_mps: f64,
     /// Pass over obstacles low enough (else every obstacle is gone around).
     pub over: bool,
+    /// Pass over exactly the obstacles whose target is raised over them (the choice of
+    /// `cdpr_sim::over`, made outside the planner and told through the target's height): a
+    /// target at least `over_told_lift_m` above the obstacle's top plus the MP's radius means
+    /// "pass over", a lower one "go round". Replaces `over`'s own choice. Off by default.
+    pub over_told: bool,
+    /// See `over_told`, m.
+    pub over_told_lift_m: f64,
     /// Clearance of the MP's bottom above an obstacle it passes over, m.
     pub over_clearance_m: f64,
     /// Largest formation radius for passing over (the cables reach 0.70 m), m.
@@ -162,6 +170,8 @@ impl Default for DetourConfig {
             min_spacing_m: 0.41,
             commit_speed_mps: 0.06,
             over: false,
+            over_told: false,
+            over_told_lift_m: 0.05,
             over_clearance_m: 0.06,
             over_max_radius_m: 0.55,
             over_lift_m: 0.7,
@@ -301,14 +311,63 @@ impl Detour {
     /// The four velocities for a state (plain function; see the module's description).
     pub fn velocities(&self, state: &OacState) -> [DVec2; NUM_BASES] {
         let plan = self
-            .plan_over(state)
+            .plan_over_or_told(state)
             .unwrap_or_else(|| self.plan_around(state));
         self.drive(state, plan)
     }
 
     /// Whether the planner passes over the obstacle in this state (else it goes round).
     pub fn passing_over(&self, state: &OacState) -> bool {
-        self.plan_over(state).is_some()
+        self.plan_over_or_told(state).is_some()
+    }
+
+    fn plan_over_or_told(&self, state: &OacState) -> Option<Plan> {
+        if self.config.over_told {
+            self.plan_told(state)
+        } else {
+            self.plan_over(state)
+        }
+    }
+
+    /// Passing over where the target is raised over the obstacle (`over_told`): the formation
+    /// spreads at once to the circle that hangs the MP at the target's height (wide across the
+    /// line from the obstacle to the target, the bases at `over_angle_deg` from it); the MP
+    /// waits `over_standoff_m` before the surface until it is high enough, then passes over
+    /// the centre to `over_pass_m` past the far side, the bases straddling the obstacle. There
+    /// the choice lowers the target again (`OverConfig::release_m`, the same 0.30 m), and the
+    /// formation closes on the same lines as it goes on to the target. The same waiting, gate
+    /// and following as [`Self::plan_over`], without its choice: a target that is not raised
+    /// (`None`), with no lifted formation past the obstacle to close, is gone round.
+    fn plan_told(&self, state: &OacState) -> Option<Plan> {
+        let c = &self.config;
+        let h = state.height_m();
+        let t3 = state.target();
+        let t = t3.truncate();
+        let o = state.obstacle().truncate();
+        let r_o = 0.5 * state.diameter_m();
+        let r_mp = self.robot.mp_radius_m;
+        let mp_z = mp_height(state);
+        let target_z = mp_z + t3.z;
+        let d = (t - o).try_normalize()?;
+        let past = -o.dot(d);
+        let lat = (-o).dot(d.perp());
+        if target_z < h + r_mp + c.over_told_lift_m {
+            // Level: closing past an obstacle just passed over, else going round.
+            let closing = mp_z > target_z + c.over_high_m && past >= r_o && lat.abs() < 0.2;
+            if !closing {
+                return None;
+            }
+            let v = t.normalize_or_zero() * c.cruise_mps.min(c.k_target_per_s * t.length());
+            return Some(self.over_slots(d, v, self.radius_for(target_z)));
+        }
+        let radius = self
+            .radius_for(target_z)
+            .max((r_o + c.over_base_clearance_m) / c.over_angle_deg.to_radians().sin());
+        let surface = o.length() - r_o;
+        let clearing = mp_z - r_mp - (h + 0.5 * c.over_clearance_m);
+        let committed = past >= -(r_o + c.over_standoff_m) + 0.01 && lat.abs() < 0.06;
+        let v = self.wait_or_pass(d, past, lat, r_o, surface, clearing, committed);
+        Some(self.over_slots(d, v, radius))
     }
 
     /// Whether the MP can pass over an obstacle of height `h`.
@@ -391,9 +450,30 @@ impl Detour {
             .max((r_o + c.over_base_clearance_m) / c.over_angle_deg.to_radians().sin());
         let spread = r_nom + (lift.min(c.over_max_radius_m) - r_nom).max(0.0);
         let open = ((c.over_lift_m - surface) / 0.25).clamp(0.0, 1.0);
-        // The gate from waiting to passing: open once the MP is high enough to clear the top
-        // (shut 2 cm lower). Past the waiting point the pass goes on unless the MP is too low
-        // near the obstacle.
+        let v = self.wait_or_pass(d, past, lat, r_o, surface, clearing, committed);
+        Some(self.over_slots(d, v, r_nom + open * (spread - r_nom)))
+    }
+
+    /// The MP's velocity while passing over along `d` (the line from the obstacle's centre to
+    /// the target): waiting `over_standoff_m` before the surface (sideways onto the line first,
+    /// closer only once on it, following the obstacle as it moves) until the MP is high enough
+    /// (`clearing`, m above the least height, >= 0), then passing over the centre to
+    /// `over_pass_m` past the far side. The gate from waiting to passing opens once the MP is
+    /// high enough to clear the top (shut 2 cm lower); past the waiting point (`committed`) the
+    /// pass goes on unless the MP is too low near the obstacle. `past` and `lat`: where the MP
+    /// is along and beside the line, m.
+    #[allow(clippy::too_many_arguments)]
+    fn wait_or_pass(
+        &self,
+        d: DVec2,
+        past: f64,
+        lat: f64,
+        r_o: f64,
+        surface: f64,
+        clearing: f64,
+        committed: bool,
+    ) -> DVec2 {
+        let c = &self.config;
         let high_enough = (clearing / 0.02).clamp(0.0, 1.0);
         let gate = if committed && surface >= 0.15 {
             1.0
@@ -405,9 +485,8 @@ impl Detour {
         } else {
             c.over_follow_per_s
         };
-        // Waiting: to the waiting point, sideways onto the line first (closer only once on it).
         let wait = {
-            let along = wait_at - past;
+            let along = -(r_o + c.over_standoff_m) - past;
             let near_line = (1.0 - lat.abs() / 0.1).clamp(0.0, 1.0);
             c.over_follow_per_s
                 * if along > 0.0 {
@@ -416,12 +495,10 @@ impl Detour {
                     along
                 }
         };
-        // Passing: over the centre to `over_pass_m` past the far side.
         let to_go = (r_o + c.over_pass_m + 0.05 - past).max(0.0);
         let pass = c.cruise_mps.min(c.k_target_per_s * to_go).max(0.06);
         let along = (1.0 - gate) * wait + gate * pass;
-        let v = (d * along - d.perp() * (k_lat * lat)).clamp_length_max(c.cruise_mps);
-        Some(self.over_slots(d, v, r_nom + open * (spread - r_nom)))
+        (d * along - d.perp() * (k_lat * lat)).clamp_length_max(c.cruise_mps)
     }
 
     /// The plan of passing over along `d`: the MP at `v_mp`, the bases on the circle of
@@ -571,6 +648,11 @@ impl AvoidanceController for Detour {
 
     fn targets_beyond_obstacles(&self) -> bool {
         true
+    }
+
+    /// Told the choice through the target's height (`over_told`): the coordinator makes it.
+    fn over_choice(&self) -> Option<OverConfig> {
+        self.config.over_told.then(OverConfig::default)
     }
 }
 

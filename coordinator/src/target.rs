@@ -119,31 +119,46 @@ impl TargetTracker {
     /// the controller's choice), the avoidance target is the path point `avoidance_beyond_m`
     /// past the crossing; otherwise it is `target`. The TTC keeps tracking `target`.
     pub fn avoidance_target(&self, target: &Target, obstacles: &[ObstacleState]) -> DVec3 {
+        self.avoidance_target_beyond(target, obstacles).0
+    }
+
+    /// [`Self::avoidance_target`], and the index in `obstacles` of the obstacle it lies beyond
+    /// (`None`: it is `target`).
+    pub fn avoidance_target_beyond(
+        &self,
+        target: &Target,
+        obstacles: &[ObstacleState],
+    ) -> (DVec3, Option<usize>) {
         let m = self.config.reset_margin_m;
         let end = self.path.length_m();
         let across = |p: DVec3| {
             obstacles
                 .iter()
-                .any(|o| (p.truncate() - o.p.truncate()).length() < o.radius_m() + m)
+                .position(|o| (p.truncate() - o.p.truncate()).length() < o.radius_m() + m)
         };
         let step = self.config.reset_step_m.max(1e-3);
         let from = (self.s_mp_m - self.config.avoidance_lookbehind_m).max(0.0);
         let until = (self.s_mp_m + self.config.avoidance_lookahead_m).min(end);
         let mut s = from;
-        while s < until && !across(self.path.point_at(s)) {
+        let mut first = None;
+        while s < until {
+            first = across(self.path.point_at(s));
+            if first.is_some() {
+                break;
+            }
             s += step;
         }
-        if s >= until {
-            return target.p;
-        }
-        while s < end && across(self.path.point_at(s)) {
+        let Some(first) = first else {
+            return (target.p, None);
+        };
+        while s < end && across(self.path.point_at(s)).is_some() {
             s += step;
         }
         let s = (s + self.config.avoidance_beyond_m).min(end);
         if s <= target.s_m || s <= self.s_mp_m {
-            target.p
+            (target.p, None)
         } else {
-            self.path.point_at(s)
+            (self.path.point_at(s), Some(first))
         }
     }
 

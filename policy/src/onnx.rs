@@ -27,6 +27,9 @@ pub const META_DECISION: &str = "cdpr.decision_periods";
 /// Metadata key: how far ahead the obstacle's position in the state was led in training, s
 /// (`cdpr_sim::lead`; absent: 0, the position as measured).
 pub const META_OBSTACLE_LEAD: &str = "cdpr.obstacle_lead_s";
+/// Metadata key: the choice of passing over the policy was trained with, JSON of
+/// `cdpr_sim::over::OverConfig` (absent: none, the target stays level).
+pub const META_OVER_CHOICE: &str = "cdpr.over_choice";
 /// Metadata key: the training configuration, JSON.
 pub const META_TRAINING: &str = "cdpr.training_config";
 /// Input name of the contract.

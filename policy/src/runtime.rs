@@ -16,8 +16,11 @@ use tract_onnx::tract_core::dims;
 use tract_onnx::tract_core::internal::DimLike;
 
 use cdpr_sim::lead::MAX_LEAD_S;
+use cdpr_sim::over::OverConfig;
 
-use crate::onnx::{META_DECISION, META_LAYOUT, META_OBSTACLE_LEAD, META_TRAINING, read_metadata};
+use crate::onnx::{
+    META_DECISION, META_LAYOUT, META_OBSTACLE_LEAD, META_OVER_CHOICE, META_TRAINING, read_metadata,
+};
 
 /// Why a policy file was refused or failed to run.
 #[derive(Debug, thiserror::Error)]
@@ -68,6 +71,7 @@ pub struct SacPolicy {
     batched: Arc<TypedRunnableModel>,
     decision_periods: u32,
     obstacle_lead_s: f64,
+    over_choice: Option<OverConfig>,
     metadata: Vec<(String, String)>,
     path: PathBuf,
 }
@@ -153,6 +157,16 @@ impl SacPolicy {
                 })?,
             None => 0.0,
         };
+        let over_choice = match get(META_OVER_CHOICE) {
+            Some(v) => {
+                let c: OverConfig = serde_json::from_str(&v)
+                    .map_err(|e| meta_err(format!("`{META_OVER_CHOICE}` = {v:?}: {e}")))?;
+                c.validate()
+                    .map_err(|e| meta_err(format!("`{META_OVER_CHOICE}`: {e}")))?;
+                Some(c)
+            }
+            None => None,
+        };
         let model = tract_onnx::onnx()
             .model_for_read(&mut &bytes[..])
             .map_err(|e| model_err(format!("{e:#}")))?;
@@ -201,6 +215,7 @@ impl SacPolicy {
             batched,
             decision_periods,
             obstacle_lead_s,
+            over_choice,
             metadata,
             path: p,
         })
@@ -215,6 +230,12 @@ impl SacPolicy {
     /// coordinator must build the state the same way.
     pub fn obstacle_lead_s(&self) -> f64 {
         self.obstacle_lead_s
+    }
+
+    /// The choice of passing over it was trained with (`cdpr_sim::over`), if any: the
+    /// coordinator must make it the same way.
+    pub fn over_choice(&self) -> Option<&OverConfig> {
+        self.over_choice.as_ref()
     }
 
     /// The file's metadata entries.
@@ -318,6 +339,10 @@ impl AvoidanceController for SacController {
 
     fn obstacle_lead_s(&self) -> f64 {
         self.policy.obstacle_lead_s()
+    }
+
+    fn over_choice(&self) -> Option<OverConfig> {
+        self.policy.over_choice().cloned()
     }
 
     fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {

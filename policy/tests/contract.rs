@@ -157,3 +157,32 @@ fn the_obstacle_lead_is_read_from_the_file_and_a_bad_one_refused() {
         assert!(e.to_string().contains(META_OBSTACLE_LEAD), "{e}");
     }
 }
+
+#[test]
+fn the_choice_of_passing_over_is_read_from_the_file_and_a_bad_one_refused() {
+    use cdpr_coordinator::avoidance::AvoidanceController;
+    use cdpr_sim::over::OverConfig;
+    use onnx::META_OVER_CHOICE;
+    let plain = onnx::export(&weights(), 1, "{}", &[]).unwrap();
+    let p = SacPolicy::from_bytes(&plain, Path::new("plain.onnx")).unwrap();
+    assert_eq!(p.over_choice(), None);
+    let cfg = OverConfig {
+        commit_m: 0.5,
+        ..OverConfig::default()
+    };
+    let json = serde_json::to_string(&cfg).unwrap();
+    let told = onnx::export(&weights(), 1, "{}", &[(META_OVER_CHOICE, json)]).unwrap();
+    let p = SacPolicy::from_bytes(&told, Path::new("told.onnx")).unwrap();
+    assert_eq!(p.over_choice(), Some(&cfg));
+    // The controller asks the coordinator to make the same choice.
+    assert_eq!(
+        cdpr_policy::SacController::new(p, 0.2).over_choice(),
+        Some(cfg)
+    );
+    for bad in ["{", "{\"commit_m\": -1}", "{\"height\": 3}", "3"] {
+        let bytes = onnx::export(&weights(), 1, "{}", &[(META_OVER_CHOICE, bad.into())]).unwrap();
+        let e = SacPolicy::from_bytes(&bytes, Path::new("bad-over.onnx")).unwrap_err();
+        assert!(matches!(e, PolicyError::Metadata { .. }), "{bad}: {e}");
+        assert!(e.to_string().contains(META_OVER_CHOICE), "{e}");
+    }
+}

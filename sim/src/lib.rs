@@ -8,6 +8,7 @@
 //! - [`mocap`]: motion-capture emulation (noise, dropout, latency).
 //! - [`world`]: everything together, stepped one control period at a time.
 //! - [`oac`]: the 28-number OAC state and the costs and rewards of eq. 2-12, 18, 19.
+//! - [`lead`]: the obstacle led ahead of its motion; [`over`]: the choice of passing over.
 //! - [`geometry`]: closed forms (lowest point inside the cable spheres, cable-cylinder contact).
 //! - [`run`]: the in-process scenario loop and its summary; [`bench`]: the speed benchmark.
 #![warn(missing_docs)]
@@ -20,6 +21,7 @@ pub mod lead;
 pub mod mocap;
 pub mod oac;
 pub mod obstacle;
+pub mod over;
 pub mod platform;
 pub mod run;
 pub mod world;

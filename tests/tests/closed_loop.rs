@@ -108,16 +108,63 @@ fn the_closed_loop_is_deterministic() {
 
 /// One of the paper's experiments with the detour teacher, its over mode on or off.
 fn with_teacher(name: &str, over: bool) -> Summary {
-    use cdpr_coordinator::detour::{Detour, DetourConfig};
-    let sc = shipped(name);
+    use cdpr_coordinator::detour::DetourConfig;
     let cfg = DetourConfig {
         over,
         ..DetourConfig::default()
     };
-    let oac = Detour::new(cfg, &sc.params.robot);
-    cdpr_coordinator::in_process::run_with(&sc, Some(Box::new(oac)), false, |_| {})
+    with_teacher_config(&shipped(name), cfg)
+}
+
+fn with_teacher_config(
+    sc: &cdpr_proto::scenario::Scenario,
+    cfg: cdpr_coordinator::detour::DetourConfig,
+) -> Summary {
+    let oac = cdpr_coordinator::detour::Detour::new(cfg, &sc.params.robot);
+    cdpr_coordinator::in_process::run_with(sc, Some(Box::new(oac)), false, |_| {})
         .unwrap()
         .summary
+}
+
+#[test]
+fn the_detour_teacher_told_the_choice_passes_over_low_obstacles_that_stand_still() {
+    // `over_told`: the coordinator makes the choice of `cdpr_sim::over` and raises the
+    // avoidance target over a low obstacle that stands still; the teacher passes over where the
+    // target is raised. The paper's two experiments and two unlisted ones: a low obstacle
+    // standing on a diagonal path from the start (over), and one that stops 0.12 m off the
+    // path (round: the line from it to the avoidance target beyond it then runs 0.35 m beside
+    // the MP, more than `OverConfig::max_offset_m`).
+    let cfg = cdpr_coordinator::detour::DetourConfig {
+        over_told: true,
+        ..Default::default()
+    };
+    let diagonal = inline(
+        r#"
+name = "diagonal-low-standing"
+duration_s = 90.0
+[initial]
+mp_xy = [0.0, 0.0]
+[trajectory]
+waypoints = [[0.0, 0.0], [2.0, 2.0]]
+speed_mps = 0.06
+[[obstacles]]
+diameter_m = 0.38
+height_m = 0.25
+path = [{ t_s = 0.0, xy = [1.0, 1.0] }]
+"#,
+    );
+    let cases = [
+        (shipped("low-obstacle"), true),
+        (shipped("high-obstacle"), false),
+        (cdpr_tests::offset_low(), false),
+        (diagonal, true),
+    ];
+    for (sc, over) in cases {
+        let s = with_teacher_config(&sc, cfg.clone());
+        assert_eq!(s.total_collisions(), 0, "{}: {s:#?}", sc.name);
+        assert!(s.reached_goal, "{}: {s:#?}", sc.name);
+        assert_eq!(s.mp_passed_over_obstacle, over, "{}: {s:#?}", sc.name);
+    }
 }
 
 #[test]

@@ -4,6 +4,8 @@
 //! velocities are from the teacher's label of the same state (`err`, m/s, the largest of the
 //! four bases) and the formation's mean radius. With `TRACE_FULL=1` in the environment each
 //! decision also prints the observed state, the teacher's label and the action applied, in m/s.
+//! The episodes are `EnvConfig::default()`'s, with `TRACE_LEAD=L` the obstacle led L s
+//! (`obstacle_lead_s`) and with `TRACE_OVER=1` the choice of passing over (`over`).
 
 use cdpr_coordinator::avoidance::to_action;
 use cdpr_coordinator::detour::{Detour, DetourConfig};
@@ -28,8 +30,15 @@ fn main() -> anyhow::Result<()> {
     };
     let params = Params::default();
     let det = Detour::new(cfg, &params.robot);
+    let mut env_cfg = EnvConfig::default();
+    if let Ok(l) = std::env::var("TRACE_LEAD") {
+        env_cfg.obstacle_lead_s = l.parse()?;
+    }
+    if std::env::var("TRACE_OVER").is_ok() {
+        env_cfg.over = Some(cdpr_sim::over::OverConfig::default());
+    }
     let mut env = Env::new(
-        EnvConfig::default(),
+        env_cfg,
         params.clone(),
         RewardStage::Two,
         episode_seed(seed, k),

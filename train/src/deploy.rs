@@ -10,6 +10,7 @@
 //! fused commands cancel and the formation stalls (docs/LEARNING.md). Labels of exactly those
 //! states teach it what the teacher would do there.
 
+use cdpr_sim::over::OverConfig;
 use std::sync::{Arc, Mutex};
 
 use cdpr_coordinator::avoidance::{AvoidanceController, HeldDecision, to_action, velocities_of};
@@ -54,6 +55,11 @@ pub struct DeployConfig {
     /// States are labelled only while the obstacle's surface is this near the MP, m (farther,
     /// the fusion gives the policy no weight).
     pub label_within_m: f64,
+    /// Share of the rollouts whose obstacle is low (`cdpr_train::env::LOW_STATIC_HEIGHT_M`,
+    /// moving in or not as the others): more passes over inside the coordinator where the
+    /// choice of passing over is on. The evaluation inside the coordinator keeps 0 (the
+    /// training heights). 0: off.
+    pub low_share: f64,
 }
 
 impl Default for DeployConfig {
@@ -67,6 +73,7 @@ impl Default for DeployConfig {
             speed_mps: 0.06,
             obstacle_along_m: [1.0, 2.0],
             label_within_m: 1.4,
+            low_share: 0.0,
         }
     }
 }
@@ -83,6 +90,13 @@ impl DeployConfig {
                 "deploy.obstacle_along_m",
                 format!("[{a}, {b}]"),
                 "must be an increasing range inside the path",
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.low_share) {
+            return Err(ConfigError::invalid(
+                "deploy.low_share",
+                self.low_share,
+                "must lie in [0, 1]",
             ));
         }
         if !(0.0..=1.0).contains(&self.bc_share) {
@@ -115,6 +129,12 @@ pub fn random_scenario(
     let end = dir * cfg.path_m;
     let d_o = uniform(rng, env.obstacle_diameter_m);
     let h_o = uniform(rng, env.obstacle_height_m);
+    // Drawn only where asked for, so that the scenarios of a seed stay as they were without.
+    let h_o = if cfg.low_share > 0.0 && rng.random_bool(cfg.low_share) {
+        uniform(rng, crate::env::LOW_STATIC_HEIGHT_M)
+    } else {
+        h_o
+    };
     let along = uniform(rng, cfg.obstacle_along_m);
     let lateral = rng.random_range(-env.lateral_offset_m..=env.lateral_offset_m);
     let stop = dir * along + side * lateral;
@@ -181,6 +201,7 @@ struct Labeller {
     teacher: Detour,
     hold: HeldDecision,
     obstacle_lead_s: f64,
+    over: Option<OverConfig>,
     v_max_mps: f64,
     label_within_m: f64,
     out: Arc<Mutex<Vec<Labelled>>>,
@@ -199,12 +220,17 @@ impl AvoidanceController for Labeller {
         self.obstacle_lead_s
     }
 
+    fn over_choice(&self) -> Option<OverConfig> {
+        self.over.clone()
+    }
+
     fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {
         let Self {
             student,
             teacher,
             hold,
             obstacle_lead_s: _,
+            over: _,
             v_max_mps,
             label_within_m,
             out,
@@ -238,6 +264,7 @@ pub fn rollout(
         teacher,
         hold: HeldDecision::new(env.decision_periods),
         obstacle_lead_s: env.obstacle_lead_s,
+        over: env.over.clone(),
         v_max_mps: scenario.params.robot.v_max_mps,
         label_within_m: cfg.label_within_m,
         out: out.clone(),
@@ -355,6 +382,36 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let e = random_scenario(&cfg, &EnvConfig::default(), &mut rng).unwrap_err();
         assert!(e.to_string().contains("speed_mps"), "{e}");
+    }
+
+    #[test]
+    fn a_share_of_low_obstacles_changes_only_their_heights_and_a_bad_share_is_refused() {
+        let env = EnvConfig::default();
+        let low = DeployConfig {
+            low_share: 1.0,
+            ..DeployConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..20 {
+            let s = random_scenario(&low, &env, &mut rng).unwrap();
+            let h = s.obstacles[0].height_m;
+            assert!((0.20..0.36).contains(&h), "{h}");
+        }
+        // Without it, the training heights, drawn as before.
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let high = (0..20)
+            .filter(|_| {
+                let s = random_scenario(&DeployConfig::default(), &env, &mut rng).unwrap();
+                s.obstacles[0].height_m > 0.36
+            })
+            .count();
+        assert!(high > 10, "{high} of 20 above 0.36 m");
+        let bad = DeployConfig {
+            low_share: 1.5,
+            ..DeployConfig::default()
+        };
+        let e = random_scenario(&bad, &env, &mut rng).unwrap_err();
+        assert!(e.to_string().contains("deploy.low_share"), "{e}");
     }
 
     #[test]

@@ -38,6 +38,7 @@ use cdpr_sim::oac::{
     ACTION_DIM, Costs, IDX_OBSTACLE, OacState, RewardStage, STATE_DIM, build_state,
 };
 use cdpr_sim::obstacle::Obstacle;
+use cdpr_sim::over::{Choice, OverChoice, OverConfig};
 use cdpr_sim::world::World;
 use glam::{DVec2, DVec3};
 use rand::{Rng, SeedableRng};
@@ -98,6 +99,12 @@ pub struct EnvConfig {
     /// and records as before.
     #[serde(skip_serializing_if = "is_zero")]
     pub obstacle_lead_s: f64,
+    /// The choice of passing over ([`cdpr_sim::over`]): where it chooses to pass over the
+    /// episode's obstacle, the target rises to the height of the pass from that decision on;
+    /// `None`: the target stays level (every obstacle is gone round unless the controller
+    /// chooses otherwise). Written out only when set.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub over: Option<OverConfig>,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -127,6 +134,7 @@ impl Default for EnvConfig {
             overstretch_m: 0.005,
             failure_penalty: -3000.0,
             obstacle_lead_s: 0.0,
+            over: None,
         }
     }
 }
@@ -215,6 +223,9 @@ pub struct EpisodeStats {
     /// as `mp_passed_over_obstacle` of a run.
     #[serde(default)]
     pub passed_over: bool,
+    /// Whether the choice of passing over ([`EnvConfig::over`]) chose to pass over it.
+    #[serde(default)]
+    pub over_chosen: bool,
 }
 
 impl EpisodeStats {
@@ -334,6 +345,10 @@ pub fn start_clearance_m(world: &World) -> f64 {
     .fold(f64::INFINITY, f64::min)
 }
 
+/// Heights of the low obstacles of [`Env::set_low_static_share`], m: the paper's range up to
+/// the highest the choice of passing over lifts the MP over ([`cdpr_sim::over`], 0.358 m).
+pub const LOW_STATIC_HEIGHT_M: [f64; 2] = [0.20, 0.36];
+
 /// One environment: a simulated CDPR, an obstacle and a target.
 pub struct Env {
     cfg: EnvConfig,
@@ -349,15 +364,24 @@ pub struct Env {
     stats: EpisodeStats,
     /// The obstacle's velocity from the observations, for the lead.
     lead: ObstacleLead,
+    /// The choice of passing over, where configured.
+    over: Option<OverChoice>,
+    /// The height of the target the state shows while the choice raises it, m (the episode's
+    /// target, which the MP must reach, stays level).
+    shown_target_z: Option<f64>,
+    /// Share of the following resets drawn with a low obstacle standing still
+    /// ([`Env::set_low_static_share`]).
+    low_static_share: f64,
 }
 
 impl Env {
     /// An environment whose episodes come from `seed`'s stream.
     pub fn new(cfg: EnvConfig, params: Params, stage: RewardStage, seed: u64) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let (layout, world) = Self::draw_clear(&cfg, &params, &mut rng);
+        let (layout, world) = Self::draw_clear(&cfg, &params, &mut rng, false);
         let stats = Self::fresh_stats(&layout);
         let lead = ObstacleLead::new(cfg.obstacle_lead_s);
+        let over = cfg.over.clone().map(|c| OverChoice::new(c, &params.robot));
         let mut env = Self {
             cfg,
             base_params: params,
@@ -370,6 +394,9 @@ impl Env {
             decisions: 0,
             stats,
             lead,
+            over,
+            shown_target_z: None,
+            low_static_share: 0.0,
         };
         env.restart();
         env
@@ -380,6 +407,7 @@ impl Env {
             obstacle_height_m: layout.obstacle.height_m,
             obstacle_stops_at_s: layout.obstacle.stops_at_s(),
             passed_over: false,
+            over_chosen: false,
             ret: 0.0,
             ret_r2: 0.0,
             decisions: 0,
@@ -400,15 +428,23 @@ impl Env {
 
     /// Draws layouts until the robot starts at least `min_start_clearance_m` from the
     /// obstacle (at most `MAX_DRAWS`; the default ranges redraw about one layout in a hundred).
+    /// With `low_static`, the obstacle is redrawn low ([`LOW_STATIC_HEIGHT_M`]) and standing
+    /// at its final place from the start.
     fn draw_clear(
         cfg: &EnvConfig,
         params: &Params,
         rng: &mut ChaCha8Rng,
+        low_static: bool,
     ) -> (EpisodeLayout, World) {
         const MAX_DRAWS: usize = 1_000;
         let mut draws = 0;
         loop {
-            let layout = draw_layout(cfg, params, rng);
+            let mut layout = draw_layout(cfg, params, rng);
+            if low_static {
+                layout.obstacle.height_m = uniform(rng, LOW_STATIC_HEIGHT_M);
+                let last = *layout.obstacle.path.last().expect("a path has a point");
+                layout.obstacle.path = vec![PathPoint { t_s: 0.0, ..last }];
+            }
             let world = Self::world_for(params, &layout);
             draws += 1;
             if start_clearance_m(&world) >= cfg.min_start_clearance_m || draws >= MAX_DRAWS {
@@ -419,8 +455,19 @@ impl Env {
 
     /// Starts the next episode of this environment's stream.
     pub fn reset(&mut self) {
-        (self.layout, self.world) = Self::draw_clear(&self.cfg, &self.base_params, &mut self.rng);
+        let low_static =
+            self.low_static_share > 0.0 && self.rng.random_bool(self.low_static_share.min(1.0));
+        (self.layout, self.world) =
+            Self::draw_clear(&self.cfg, &self.base_params, &mut self.rng, low_static);
         self.restart();
+    }
+
+    /// Sets the share of the following resets whose obstacle is low
+    /// ([`LOW_STATIC_HEIGHT_M`]) and stands still from the start (training only: more
+    /// episodes of passing over, `TrainConfig::low_static_share`; evaluations keep the
+    /// distribution of [`EnvConfig`]).
+    pub fn set_low_static_share(&mut self, p: f64) {
+        self.low_static_share = p;
     }
 
     /// Starts the episode of the layout and the world just drawn.
@@ -431,6 +478,10 @@ impl Env {
         self.applied = [DVec2::ZERO; NUM_BASES];
         self.decisions = 0;
         self.lead.reset();
+        if let Some(o) = &mut self.over {
+            o.reset();
+        }
+        self.shown_target_z = None;
         self.stats = Self::fresh_stats(&self.layout);
         self.stats.min_target_distance_m = self.target_distance_m();
     }
@@ -482,18 +533,25 @@ impl Env {
 
     /// The exact state (no noise, the obstacle where it is), as the coordinator builds it for a
     /// controller without a lead; the costs are taken on it.
+    /// The target shows at the height of passing over while the choice of [`EnvConfig::over`]
+    /// raises it.
     pub fn state(&self) -> OacState {
         let snap = self.world.snapshot();
         let o = self.obstacle();
-        build_state(&snap, self.layout.target, &self.prev_action, Some(&o))
+        let mut target = self.layout.target;
+        if let Some(z) = self.shown_target_z {
+            target.z = z;
+        }
+        build_state(&snap, target, &self.prev_action, Some(&o))
     }
 
     /// The state the policy sees: [`Env::state`] with observation noise on every position, and
     /// the obstacle led by [`EnvConfig::obstacle_lead_s`] at the velocity of its noisy
     /// observations. Call it once per decision: each call is a measurement for the lead.
     pub fn observe(&mut self) -> [f32; STATE_DIM] {
-        let mut s = self.state();
         let std = self.cfg.obs_noise_std_m;
+        self.choose_over(std);
+        let mut s = self.state();
         if std > 0.0 {
             let n = Normal::new(0.0, std).expect("finite std");
             // Target (3), bases (12), obstacle (3): the positions; sizes and the previous action
@@ -513,6 +571,30 @@ impl Env {
             s.0[o + 1] += shift.y;
         }
         s.to_f32()
+    }
+
+    /// Feeds the choice of passing over ([`EnvConfig::over`]) the obstacle as measured (with
+    /// noise of `std`): the state's target rises once it chooses to pass over, and comes down
+    /// again once the MP has passed over.
+    fn choose_over(&mut self, std: f64) {
+        let Some(choice) = &mut self.over else {
+            return;
+        };
+        let mut seen = self.world.obstacles()[0];
+        if std > 0.0 {
+            let n = Normal::new(0.0, std).expect("finite std");
+            seen.p.x += n.sample(&mut self.rng);
+            seen.p.y += n.sample(&mut self.rng);
+        }
+        let mp = self.world.platform().p;
+        let target = self.layout.target;
+        self.shown_target_z = match choice.observe(self.world.time_s(), mp, target, &seen) {
+            Choice::Over(z) => {
+                self.stats.over_chosen = true;
+                (!choice.released()).then_some(z)
+            }
+            _ => None,
+        };
     }
 
     /// Applies one decision (eight velocities, m/s; each base's norm is clamped to the limit)

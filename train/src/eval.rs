@@ -293,6 +293,10 @@ pub struct EvalReport {
     /// Episodes in which the MP passed over the obstacle (its track crossed the footprint).
     #[serde(default)]
     pub passed_over_rate: f64,
+    /// Episodes whose obstacle the choice of passing over ([`crate::env::EnvConfig::over`])
+    /// chose to pass over (0 without it).
+    #[serde(default)]
+    pub over_chosen_rate: f64,
     /// Episodes with a contact of each kind (mp_obstacle, mb_obstacle, mb_mb, mp_mb,
     /// cable_obstacle).
     pub collision_rate_by_kind: [f64; 5],
@@ -383,6 +387,7 @@ fn summarise(
         mean_return: eps.iter().map(|e| e.ret_r2).sum::<f64>() / n,
         overstretch_rate: rate(&|e| e.outcome == Outcome::Overstretched),
         passed_over_rate: rate(&|e| e.passed_over),
+        over_chosen_rate: rate(&|e| e.over_chosen),
         collision_rate_by_kind: std::array::from_fn(|k| {
             rate(&|e| e.contact_periods_by_kind[k] > 0)
         }),

@@ -79,6 +79,11 @@ pub struct TrainConfig {
     pub curriculum_updates: u64,
     /// The curriculum's initial largest offset, m.
     pub curriculum_start_lateral_m: f64,
+    /// Share of the training episodes drawn with a low obstacle standing still from the start
+    /// (`Env::set_low_static_share`): more episodes of passing over where the choice of
+    /// `env.over` is on (they are 6-7% of the paper's distribution). Evaluations always use
+    /// `env` as it is. 0: off.
+    pub low_static_share: f64,
     /// Learn with a teacher, the scripted detour planner (`cdpr_coordinator::detour`): it drives
     /// the warm-up episodes (instead of random actions) and a share of the later ones, and it
     /// labels every stored state with its action for the behaviour-cloning term of the policy
@@ -223,6 +228,7 @@ impl Default for TrainConfig {
             potential_margin_m: 0.45,
             curriculum_updates: 0,
             curriculum_start_lateral_m: 3.0,
+            low_static_share: 0.0,
             teacher: true,
             detour: cdpr_coordinator::detour::DetourConfig::default(),
             teacher_share: 0.5,
@@ -261,6 +267,7 @@ impl TrainConfig {
     /// label weight or teacher noise) and an invalid rollout configuration, naming the field.
     pub fn validate(&self) -> Result<(), cdpr_proto::ConfigError> {
         check_positive("over_label_weight", self.over_label_weight)?;
+        check_range("low_static_share", self.low_static_share, 0.0, 1.0)?;
         check_positive("start_label_weight", self.start_label_weight)?;
         check_non_negative("teacher_noise_mps", self.teacher_noise_mps)?;
         check_non_negative("policy_noise_mps", self.policy_noise_mps)?;
@@ -279,6 +286,14 @@ impl TrainConfig {
         if let Some(v) = self.sac_start_log_std {
             check_range("sac_start_log_std", v, -20.0, 2.0)?;
         }
+        if let Some(over) = &self.env.over {
+            over.validate()
+                .map_err(|reason| cdpr_proto::ConfigError::Invalid {
+                    field: "env.over".into(),
+                    value: format!("{over:?}"),
+                    reason,
+                })?;
+        }
         if self.average_from_updates > 0 {
             if !self.export_last {
                 return Err(cdpr_proto::ConfigError::Invalid {
@@ -292,22 +307,26 @@ impl TrainConfig {
         self.deploy.validate()
     }
 
-    /// A resumed run's next phase: takes the teacher, the obstacle's lead in the observation
-    /// and the imitation's and behaviour cloning's settings from `next` (what a `--config` file
+    /// A resumed run's next phase: takes the teacher, the obstacle's lead in the observation,
+    /// the choice of passing over (`env.over`) and the imitation's and behaviour cloning's settings from `next` (what a `--config` file
     /// sets when it resumes a checkpoint), keeping the rest (networks, episodes, seed) as
-    /// trained. Returns whether the teacher, the lead or the output gain changed (its best
+    /// trained. Returns whether the teacher, the lead, the choice or the output gain changed (its best
     /// evaluation then imitated another teacher, saw other states, or was of another deployed
     /// policy).
     pub fn take_phase(&mut self, next: &TrainConfig) -> bool {
         let changed = self.detour != next.detour
             || self.output_gain != next.output_gain
-            || self.env.obstacle_lead_s != next.env.obstacle_lead_s;
+            || self.env.obstacle_lead_s != next.env.obstacle_lead_s
+            || self.env.over != next.env.over;
         self.detour = next.detour.clone();
-        // What the policy sees of the obstacle (the episodes themselves stay the run's).
+        // What the policy sees of the obstacle and of the choice of passing over (the
+        // episodes themselves stay the run's).
         self.env.obstacle_lead_s = next.env.obstacle_lead_s;
+        self.env.over = next.env.over.clone();
         self.imitation_updates = next.imitation_updates;
         self.imitation_lr = next.imitation_lr;
         self.over_label_weight = next.over_label_weight;
+        self.low_static_share = next.low_static_share;
         self.start_label_weight = next.start_label_weight;
         self.start_label_decisions = next.start_label_decisions;
         self.export_last = next.export_last;
@@ -992,6 +1011,7 @@ impl Trainer {
                 }
                 self.teacher_drives[k] = self.teacher.is_some() && self.rng.random_bool(share);
                 env.set_lateral_offset_m(lateral);
+                env.set_low_static_share(self.cfg.low_static_share);
                 env.reset();
                 self.obs[k] = env.observe();
             } else {

@@ -42,6 +42,7 @@ fn every_shipped_teacher_config_parses() {
         let text = std::fs::read_to_string(&p).expect("readable");
         let c: DetourConfig =
             toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-        assert!(c.over, "{}", p.display());
+        // Each passes over in one way or the other.
+        assert!(c.over || c.over_told, "{}", p.display());
     }
 }

@@ -250,3 +250,78 @@ fn the_lead_is_recorded_only_where_it_is_set() {
         EnvConfig::default()
     );
 }
+
+#[test]
+fn the_choice_of_passing_over_raises_the_target_over_low_obstacles_that_stand_still_only() {
+    use cdpr_sim::over::OverConfig;
+    let over_cfg = EnvConfig {
+        over: Some(OverConfig::default()),
+        ..EnvConfig::default()
+    };
+    let params = Params::default();
+    let (mut over, mut level, mut low_standing) = (0, 0, 0);
+    for k in 0..200 {
+        let seed = episode_seed(11, k);
+        let mut plain = Env::new(EnvConfig::default(), params.clone(), RewardStage::Two, seed);
+        let mut env = Env::new(over_cfg.clone(), params.clone(), RewardStage::Two, seed);
+        // The choice changes the target, never the episode's layout.
+        assert_eq!(plain.layout().obstacle, env.layout().obstacle);
+        let layout = env.layout().clone();
+        let h = layout.obstacle.height_m;
+        let standing = layout.obstacle.path.len() == 1;
+        low_standing += usize::from(standing && h < 0.35);
+        for _ in 0..8 {
+            plain.observe();
+            env.observe();
+            plain.step(&[0.0; 8]);
+            env.step(&[0.0; 8]);
+        }
+        let s = env.observe();
+        // The target's height above the MP (F_M) against the level target's.
+        let raised = f64::from(s[2]) - f64::from(plain.observe()[2]);
+        if env.stats().over_chosen {
+            // Standing, low enough, and held 0.8 s still: the MP's bottom 10 cm over the top.
+            assert!(standing && h < 0.36, "h {h}, standing {standing}");
+            // The episode's own target stays level: the state shows it raised.
+            let z = h + params.robot.mp_radius_m + 0.10;
+            let level = plain.target().z;
+            assert_eq!(env.target(), plain.target());
+            assert!(
+                (raised - (z - level)).abs() < 0.01,
+                "{raised} vs {}",
+                z - level
+            );
+            over += 1;
+        } else {
+            assert!(raised.abs() < 0.02, "{raised}");
+            level += 1;
+        }
+    }
+    // Most low obstacles standing from the start are passed over; the others stand too far
+    // beside the MP's line to the target (`OverConfig::max_offset_m`).
+    assert!(
+        over * 2 >= low_standing && level > 100,
+        "{over} over of {low_standing} low and standing, {level} level"
+    );
+}
+
+#[test]
+fn a_share_of_low_standing_obstacles_changes_only_the_training_episodes() {
+    let mut a = env(21);
+    a.set_low_static_share(1.0);
+    for _ in 0..20 {
+        a.reset();
+        let o = &a.layout().obstacle;
+        assert_eq!(o.path.len(), 1, "{o:?}");
+        assert!((0.20..0.36).contains(&o.height_m), "{o:?}");
+    }
+    // Without it, the paper's heights, half of them moving.
+    let mut b = env(21);
+    let moving = (0..40)
+        .filter(|_| {
+            b.reset();
+            b.layout().obstacle.path.len() > 1
+        })
+        .count();
+    assert!((10..30).contains(&moving), "{moving} of 40 moving");
+}
