@@ -38,3 +38,22 @@ path = [{ t_s = 0.0, xy = [1.4, -1.0] }, { t_s = 6.0, xy = [1.4, -0.12] }]
 "#,
     )
 }
+
+/// An unlisted scenario: a low cylinder standing on a diagonal path from the start.
+pub fn diagonal_low_standing() -> Scenario {
+    inline(
+        r#"
+name = "diagonal-low-standing"
+duration_s = 90.0
+[initial]
+mp_xy = [0.0, 0.0]
+[trajectory]
+waypoints = [[0.0, 0.0], [2.0, 2.0]]
+speed_mps = 0.06
+[[obstacles]]
+diameter_m = 0.38
+height_m = 0.25
+path = [{ t_s = 0.0, xy = [1.0, 1.0] }]
+"#,
+    )
+}

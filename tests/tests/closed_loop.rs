@@ -138,21 +138,7 @@ fn the_detour_teacher_told_the_choice_passes_over_low_obstacles_that_stand_still
         over_told: true,
         ..Default::default()
     };
-    let diagonal = inline(
-        r#"
-name = "diagonal-low-standing"
-duration_s = 90.0
-[initial]
-mp_xy = [0.0, 0.0]
-[trajectory]
-waypoints = [[0.0, 0.0], [2.0, 2.0]]
-speed_mps = 0.06
-[[obstacles]]
-diameter_m = 0.38
-height_m = 0.25
-path = [{ t_s = 0.0, xy = [1.0, 1.0] }]
-"#,
-    );
+    let diagonal = cdpr_tests::diagonal_low_standing();
     let cases = [
         (shipped("low-obstacle"), true),
         (shipped("high-obstacle"), false),

@@ -69,18 +69,16 @@ fn with_sac(s: &cdpr_proto::scenario::Scenario) -> Summary {
         .summary
 }
 
-/// The paper's two experiments inside the full coordinator. The policy goes round both: it
-/// imitates a teacher that goes round every obstacle (passing over the low one, as the paper's
-/// policy learned to, is not learned yet: docs/LEARNING.md).
+/// The paper's two experiments inside the full coordinator: over the low obstacle once it has
+/// stopped (the choice of passing over, `cdpr_sim::over`, raises the policy's target over it)
+/// and round the high one, without contact, reaching the goal.
 #[test]
-fn sac_avoids_the_low_and_the_high_obstacle() {
-    for name in ["low-obstacle", "high-obstacle"] {
+fn sac_passes_over_the_low_obstacle_and_round_the_high_one() {
+    for (name, over) in [("low-obstacle", true), ("high-obstacle", false)] {
         let s = with_sac(&shipped(name));
         assert_eq!(s.total_collisions(), 0, "{name}: {s:#?}");
         assert!(s.reached_goal, "{name}: {s:#?}");
-        if name == "high-obstacle" {
-            assert!(!s.mp_passed_over_obstacle, "{s:#?}");
-        }
+        assert_eq!(s.mp_passed_over_obstacle, over, "{name}: {s:#?}");
     }
 }
 
@@ -102,10 +100,37 @@ height_m = 0.7
 path = [{ t_s = 0.0, xy = [2.2, 0.4] }, { t_s = 8.0, xy = [1.3, 1.25] }]
 "#,
     );
-    for s in [offset_low, diagonal_tall] {
+    // Low obstacles standing from the start on a diagonal path, and walking in late across a
+    // path along +y: both passed over.
+    let diagonal_low = cdpr_tests::diagonal_low_standing();
+    let late_low = inline(
+        r#"
+name = "late-low"
+duration_s = 80.0
+[initial]
+mp_xy = [0.0, 0.0]
+[trajectory]
+waypoints = [[0.0, 0.0], [0.0, 3.0]]
+speed_mps = 0.06
+[[obstacles]]
+diameter_m = 0.28
+height_m = 0.30
+path = [{ t_s = 0.0, xy = [-1.2, 1.6] }, { t_s = 6.0, xy = [-1.2, 1.6] }, { t_s = 14.0, xy = [0.05, 1.6] }]
+"#,
+    );
+    // `offset_low` stops 0.12 m off the path, too far beside the line to the target beyond it
+    // for the choice: gone round.
+    let cases = [
+        (offset_low, false),
+        (diagonal_tall, false),
+        (diagonal_low, true),
+        (late_low, true),
+    ];
+    for (s, over) in cases {
         let out = with_sac(&s);
         assert_eq!(out.total_collisions(), 0, "{}: {out:#?}", s.name);
         assert!(out.reached_goal, "{}: {out:#?}", s.name);
+        assert_eq!(out.mp_passed_over_obstacle, over, "{}: {out:#?}", s.name);
     }
 }
 
