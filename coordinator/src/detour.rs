@@ -703,6 +703,44 @@ mod tests {
         OacState(s)
     }
 
+    #[test]
+    fn told_the_choice_it_passes_over_where_the_target_is_raised_and_closes_past_the_obstacle() {
+        use cdpr_sim::oac::IDX_TARGET;
+        let c = DetourConfig {
+            over_told: true,
+            ..DetourConfig::default()
+        };
+        let detour = Detour::new(c.clone(), &RobotParams::default());
+        let wait_x = 0.16 + c.over_standoff_m;
+        // The state's target level (0.263 m) before a 0.25 m obstacle: round, whatever its
+        // height, even with the formation lifted.
+        for mp_z in [0.263, 0.40] {
+            let level = over_state(&detour, mp_z, wait_x, 0.0);
+            assert!(!detour.passing_over(&level), "level target, MP at {mp_z}");
+        }
+        // Raised to the height of the pass (0.25 + 0.05 + 0.10): wait there until the MP is
+        // high enough, then pass.
+        let raised = |mp_z: f64, x: f64| {
+            let mut s = over_state(&detour, mp_z, x, 0.0);
+            s.0[IDX_TARGET + 2] = 0.40 - mp_z;
+            s
+        };
+        assert!(detour.passing_over(&raised(0.28, wait_x)));
+        let v = mean(&detour.velocities(&raised(0.28, wait_x)));
+        assert!(v.x.abs() < 0.01, "too low: wait ({v})");
+        let v = mean(&detour.velocities(&raised(0.40, wait_x)));
+        assert!(v.x > 0.03 && v.y.abs() < 0.01, "high enough: pass ({v})");
+        // Past the far side with the target level again and the MP still high: closing (the
+        // straddle's slots at the level target's radius) on the way to the target.
+        let closing = over_state(&detour, 0.40, -(0.16 + 0.31), 0.0);
+        assert!(detour.passing_over(&closing));
+        let v = mean(&detour.velocities(&closing));
+        assert!(
+            v.x > 0.01 && v.y.abs() < 0.01,
+            "closing: on to the target ({v})"
+        );
+    }
+
     /// A square of bases about the MP turned 45 degrees from the slots of a far obstacle's
     /// square (two assignments tie), the previous command turning the formation at `turning`
     /// m/s (counter-clockwise positive).
