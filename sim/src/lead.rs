@@ -28,14 +28,65 @@ pub const MAX_LEAD_S: f64 = 5.0;
 /// obstacles move at up to 0.2 m/s).
 pub const MAX_SPEED_MPS: f64 = 0.5;
 
+/// The measured horizontal positions of one obstacle over a span of time, oldest first: what
+/// the lead's velocity ([`ObstacleLead`]) and the stillness of the choice of passing over
+/// (`crate::over`) are read from.
+#[derive(Debug, Clone, Default)]
+pub struct PositionHistory {
+    /// The obstacle the history belongs to (its id).
+    id: Option<u32>,
+    /// (time, horizontal position), oldest first.
+    samples: VecDeque<(f64, DVec2)>,
+}
+
+impl PositionHistory {
+    /// The obstacle the history belongs to.
+    pub fn id(&self) -> Option<u32> {
+        self.id
+    }
+
+    /// The samples, (time, horizontal position), oldest first.
+    pub fn samples(&self) -> &VecDeque<(f64, DVec2)> {
+        &self.samples
+    }
+
+    /// Forgets everything.
+    pub fn clear(&mut self) {
+        self.id = None;
+        self.samples.clear();
+    }
+
+    /// Whether a measurement of obstacle `id` at `t_s` must start the history afresh: another
+    /// obstacle, or time going backwards.
+    pub fn starts_afresh(&self, t_s: f64, id: u32) -> bool {
+        self.id != Some(id) || self.samples.back().is_some_and(|&(t, _)| t_s < t)
+    }
+
+    /// Starts afresh for obstacle `id`.
+    pub fn start(&mut self, id: u32) {
+        self.samples.clear();
+        self.id = Some(id);
+    }
+
+    /// Records `p` at `t_s` (replacing a sample at the same time), keeping one sample at or
+    /// beyond `span_s` before it, so that the samples span the full `span_s` once there.
+    pub fn push(&mut self, t_s: f64, p: DVec2, span_s: f64) {
+        if self.samples.back().is_some_and(|&(t, _)| t == t_s) {
+            self.samples.pop_back();
+        }
+        self.samples.push_back((t_s, p));
+        while self.samples.len() > 2 && t_s - self.samples[1].0 >= span_s {
+            self.samples.pop_front();
+        }
+    }
+}
+
 /// The velocity estimate and the led position of one obstacle.
 #[derive(Debug, Clone)]
 pub struct ObstacleLead {
     lead_s: f64,
-    /// The obstacle the history belongs to (its id): another one starts afresh.
-    id: Option<u32>,
-    /// (time, horizontal position), oldest first, spanning at most [`WINDOW_S`] plus one sample.
-    history: VecDeque<(f64, DVec2)>,
+    /// Its measurements over the last [`WINDOW_S`] (another obstacle starts afresh).
+    history: PositionHistory,
 }
 
 impl ObstacleLead {
@@ -48,8 +99,7 @@ impl ObstacleLead {
             } else {
                 0.0
             },
-            id: None,
-            history: VecDeque::new(),
+            history: PositionHistory::default(),
         }
     }
 
@@ -60,7 +110,6 @@ impl ObstacleLead {
 
     /// Forgets the history (a new episode or run).
     pub fn reset(&mut self) {
-        self.id = None;
         self.history.clear();
     }
 
@@ -77,25 +126,17 @@ impl ObstacleLead {
             self.reset();
             return;
         }
-        let restart = self.id != Some(o.id) || self.history.back().is_some_and(|&(t, _)| t_s < t);
-        if restart {
-            self.reset();
-            self.id = Some(o.id);
+        if self.history.starts_afresh(t_s, o.id) {
+            self.history.start(o.id);
         }
-        if self.history.back().is_some_and(|&(t, _)| t == t_s) {
-            self.history.pop_back();
-        }
-        self.history.push_back((t_s, p));
-        // Keep one sample at or beyond the window's start, so that the span is the full window.
-        while self.history.len() > 2 && t_s - self.history[1].0 >= WINDOW_S {
-            self.history.pop_front();
-        }
+        self.history.push(t_s, p, WINDOW_S);
     }
 
     /// The obstacle's horizontal velocity over the window, m/s (zero until half a window of
     /// measurements is there), clamped to [`MAX_SPEED_MPS`].
     pub fn velocity(&self) -> DVec2 {
-        match (self.history.front(), self.history.back()) {
+        let samples = self.history.samples();
+        match (samples.front(), samples.back()) {
             (Some(&(t0, p0)), Some(&(t1, p1))) if t1 - t0 >= 0.5 * WINDOW_S => {
                 let v = (p1 - p0) / (t1 - t0);
                 if v.length() > MAX_SPEED_MPS {

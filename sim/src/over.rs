@@ -24,12 +24,12 @@
 //! moving is never passed over: a moving one walks into a spread base (a teacher that passed
 //! over moving obstacles failed in 3-4% of the training episodes).
 
-use std::collections::VecDeque;
-
 use cdpr_proto::msg::ObstacleState;
 use cdpr_proto::params::RobotParams;
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
+
+use crate::lead::PositionHistory;
 
 /// Settings of the choice.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -127,11 +127,10 @@ pub enum Choice {
 pub struct OverChoice {
     config: OverConfig,
     robot: RobotParams,
-    /// The obstacle the history and the choice belong to (its id): another one starts afresh.
-    id: Option<u32>,
     choice: Choice,
-    /// (time, horizontal position), oldest first, spanning at least `still_s` once full.
-    history: VecDeque<(f64, DVec2)>,
+    /// The obstacle's positions over `still_s` until the choice is made; the obstacle they and
+    /// the choice belong to (another one starts afresh).
+    history: PositionHistory,
     /// The MP has passed over the obstacle chosen to be passed over: the target is level again.
     released: bool,
 }
@@ -142,9 +141,8 @@ impl OverChoice {
         Self {
             config,
             robot: robot.clone(),
-            id: None,
             choice: Choice::Undecided,
-            history: VecDeque::new(),
+            history: PositionHistory::default(),
             released: false,
         }
     }
@@ -156,7 +154,6 @@ impl OverChoice {
 
     /// Forgets every choice (a new episode or run).
     pub fn reset(&mut self) {
-        self.id = None;
         self.choice = Choice::Undecided;
         self.history.clear();
         self.released = false;
@@ -181,9 +178,9 @@ impl OverChoice {
         if !(t_s.is_finite() && p.is_finite() && mp.is_finite() && target.is_finite()) {
             return self.choice;
         }
-        if self.id != Some(o.id) || self.history.back().is_some_and(|&(t, _)| t_s < t) {
+        if self.history.starts_afresh(t_s, o.id) {
             self.reset();
-            self.id = Some(o.id);
+            self.history.start(o.id);
         }
         if let Choice::Over(_) = self.choice {
             let d = (target.truncate() - p).normalize_or_zero();
@@ -193,11 +190,8 @@ impl OverChoice {
         if self.choice != Choice::Undecided {
             return self.choice;
         }
-        self.history.push_back((t_s, p));
         let c = &self.config;
-        while self.history.len() > 2 && t_s - self.history[1].0 >= c.still_s {
-            self.history.pop_front();
-        }
+        self.history.push(t_s, p, c.still_s);
         let surface = (p - mp.truncate()).length() - o.radius_m();
         let Some(z) = c.lift_height_m(o.height_m, &self.robot) else {
             self.choice = Choice::Round;
@@ -207,12 +201,10 @@ impl OverChoice {
             self.choice = Choice::Round;
             return self.choice;
         }
-        let span = t_s - self.history.front().map_or(t_s, |&(t, _)| t);
-        let still = span >= c.still_s - 1e-9
-            && self
-                .history
-                .iter()
-                .all(|&(_, q)| (q - p).length() <= c.still_m);
+        let samples = self.history.samples();
+        let span = t_s - samples.front().map_or(t_s, |&(t, _)| t);
+        let still =
+            span >= c.still_s - 1e-9 && samples.iter().all(|&(_, q)| (q - p).length() <= c.still_m);
         if still {
             // Where the MP stands on the line from the obstacle to the target.
             let d = (target.truncate() - p).normalize_or_zero();
@@ -233,7 +225,7 @@ impl OverChoice {
     /// over yet, else unchanged.
     pub fn target_for(&self, target: DVec3, o: &ObstacleState) -> DVec3 {
         match self.choice {
-            Choice::Over(z) if self.id == Some(o.id) && !self.released => {
+            Choice::Over(z) if self.history.id() == Some(o.id) && !self.released => {
                 DVec3::new(target.x, target.y, z)
             }
             _ => target,
