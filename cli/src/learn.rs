@@ -9,7 +9,6 @@ use cdpr_coordinator::detour::{Detour, DetourConfig};
 use cdpr_coordinator::in_process::ControllerKind;
 use cdpr_policy::{PolicyWeights, SacController, SacPolicy, onnx};
 use cdpr_proto::params::Params;
-use cdpr_sim::over::OverConfig;
 use cdpr_train::deploy::{
     CoordinatorReport, DeployConfig, ScenarioOutcome, evaluate_in_coordinator,
 };
@@ -389,9 +388,13 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
     if let Some(lead) = args.obstacle_lead_s {
         env_cfg.obstacle_lead_s = classical_lead(lead, args.controller)?;
     }
-    if args.controller == EvalController::Detour && args.detour.over_told {
-        // A teacher told the choice through the target's height: the episodes make it.
-        env_cfg.over.get_or_insert_with(OverConfig::default);
+    if args.controller == EvalController::Detour {
+        // A teacher told the choice through the target's height: the episodes make it, as the
+        // coordinator would for it.
+        let teacher = Detour::new(args.detour.clone(), &params.robot);
+        if let Some(over) = teacher.over_choice() {
+            env_cfg.over.get_or_insert(over);
+        }
     }
     if args.nominal {
         env_cfg = env_cfg.nominal();

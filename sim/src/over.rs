@@ -147,11 +147,6 @@ impl OverChoice {
         }
     }
 
-    /// The settings.
-    pub fn config(&self) -> &OverConfig {
-        &self.config
-    }
-
     /// Forgets every choice (a new episode or run).
     pub fn reset(&mut self) {
         self.choice = Choice::Undecided;
@@ -182,10 +177,13 @@ impl OverChoice {
             self.reset();
             self.history.start(o.id);
         }
+        // Where the MP stands on the line from the obstacle's centre to the target: along it
+        // (positive past the centre) and beside it.
+        let d = (target.truncate() - p).normalize_or_zero();
+        let rel = mp.truncate() - p;
+        let (along, beside) = (rel.dot(d), rel.dot(d.perp()).abs());
         if let Choice::Over(_) = self.choice {
-            let d = (target.truncate() - p).normalize_or_zero();
-            let past = (mp.truncate() - p).dot(d) - o.radius_m();
-            self.released |= past >= self.config.release_m;
+            self.released |= along - o.radius_m() >= self.config.release_m;
         }
         if self.choice != Choice::Undecided {
             return self.choice;
@@ -206,11 +204,7 @@ impl OverChoice {
         let still =
             span >= c.still_s - 1e-9 && samples.iter().all(|&(_, q)| (q - p).length() <= c.still_m);
         if still {
-            // Where the MP stands on the line from the obstacle to the target.
-            let d = (target.truncate() - p).normalize_or_zero();
-            let rel = mp.truncate() - p;
-            let before = -rel.dot(d) - o.radius_m();
-            let beside = rel.dot(d.perp()).abs();
+            let before = -along - o.radius_m();
             self.choice = if d != DVec2::ZERO && before >= c.commit_m && beside <= c.max_offset_m {
                 Choice::Over(z)
             } else {

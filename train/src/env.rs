@@ -364,11 +364,9 @@ pub struct Env {
     stats: EpisodeStats,
     /// The obstacle's velocity from the observations, for the lead.
     lead: ObstacleLead,
-    /// The choice of passing over, where configured.
+    /// The choice of passing over, where configured: the state shows the target it raises
+    /// (the episode's target, which the MP must reach, stays level).
     over: Option<OverChoice>,
-    /// The height of the target the state shows while the choice raises it, m (the episode's
-    /// target, which the MP must reach, stays level).
-    shown_target_z: Option<f64>,
     /// Share of the following resets drawn with a low obstacle standing still
     /// ([`Env::set_low_static_share`]).
     low_static_share: f64,
@@ -395,7 +393,6 @@ impl Env {
             stats,
             lead,
             over,
-            shown_target_z: None,
             low_static_share: 0.0,
         };
         env.restart();
@@ -481,7 +478,6 @@ impl Env {
         if let Some(o) = &mut self.over {
             o.reset();
         }
-        self.shown_target_z = None;
         self.stats = Self::fresh_stats(&self.layout);
         self.stats.min_target_distance_m = self.target_distance_m();
     }
@@ -538,10 +534,10 @@ impl Env {
     pub fn state(&self) -> OacState {
         let snap = self.world.snapshot();
         let o = self.obstacle();
-        let mut target = self.layout.target;
-        if let Some(z) = self.shown_target_z {
-            target.z = z;
-        }
+        let target = self
+            .over
+            .as_ref()
+            .map_or(self.layout.target, |c| c.target_for(self.layout.target, &o));
         build_state(&snap, target, &self.prev_action, Some(&o))
     }
 
@@ -588,13 +584,9 @@ impl Env {
         }
         let mp = self.world.platform().p;
         let target = self.layout.target;
-        self.shown_target_z = match choice.observe(self.world.time_s(), mp, target, &seen) {
-            Choice::Over(z) => {
-                self.stats.over_chosen = true;
-                (!choice.released()).then_some(z)
-            }
-            _ => None,
-        };
+        if let Choice::Over(_) = choice.observe(self.world.time_s(), mp, target, &seen) {
+            self.stats.over_chosen = true;
+        }
     }
 
     /// Applies one decision (eight velocities, m/s; each base's norm is clamped to the limit)
