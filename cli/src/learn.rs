@@ -18,6 +18,7 @@ use cdpr_train::eval::{
     evaluate, progress_bar,
 };
 use cdpr_train::trainer::{Checkpoint, RunPaths, TrainConfig, TrainSummary, Trainer};
+use serde::{Deserialize, Serialize};
 
 /// The committed model, the default of `--model`.
 pub const DEFAULT_MODEL: &str = "models/oac.onnx";
@@ -89,7 +90,107 @@ pub fn export_checkpoint(checkpoint: &Path, out: &Path) -> Result<u64> {
     Ok(trainer.total_updates())
 }
 
-/// What `cdpr train` did.
+/// One member of a soup, as its record lists it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SoupMember {
+    /// The file, as given.
+    pub file: String,
+    /// Its training configuration (from its metadata).
+    pub config: TrainConfig,
+}
+
+/// What `cdpr soup` wrote: the members whose weights were averaged.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SoupRecord {
+    /// The members, in the order given.
+    pub members: Vec<SoupMember>,
+}
+
+/// Metadata key of a soup: the member files, JSON array.
+pub const META_SOUP: &str = "cdpr.soup_members";
+
+/// Where `cdpr soup` writes its record: `<out>.soup.json`.
+pub fn soup_record_path(out: &Path) -> PathBuf {
+    out.with_extension("soup.json")
+}
+
+/// `cdpr soup`: the mean of the members' weights ([`PolicyWeights::mean`]) as one ONNX file.
+/// The members must agree on everything that says what the network's input and output mean:
+/// the state layout, the decision period, the obstacle's lead, the choice of passing over and
+/// the environment they were trained in (from which `cdpr eval` draws its episodes); the output
+/// gain and normalisation are checked by the mean. The first member's training configuration
+/// goes into the file, the members' names into [`META_SOUP`] and a record beside it.
+pub fn soup(members: &[PathBuf], out: &Path) -> Result<SoupRecord> {
+    if members.len() < 2 {
+        bail!("a soup needs at least two members, {} given", members.len());
+    }
+    let mut imported = Vec::with_capacity(members.len());
+    let mut configs = Vec::with_capacity(members.len());
+    for p in members {
+        let bytes = std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
+        let m = onnx::import(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+        let json = m
+            .meta(onnx::META_TRAINING)
+            .with_context(|| format!("{}: no training configuration", p.display()))?;
+        let cfg: TrainConfig = serde_json::from_str(json).with_context(|| {
+            format!("{}: its training configuration is unreadable", p.display())
+        })?;
+        imported.push(m);
+        configs.push(cfg);
+    }
+    let keys = [
+        onnx::META_LAYOUT,
+        onnx::META_DECISION,
+        onnx::META_OBSTACLE_LEAD,
+        onnx::META_OVER_CHOICE,
+    ];
+    let env0 = serde_json::to_value(&configs[0].env)?;
+    for (k, (m, cfg)) in imported.iter().zip(&configs).enumerate().skip(1) {
+        let name = members[k].display();
+        for key in keys {
+            if m.meta(key) != imported[0].meta(key) {
+                bail!(
+                    "{name}: {key} is {:?}, {} has {:?}",
+                    m.meta(key),
+                    members[0].display(),
+                    imported[0].meta(key)
+                );
+            }
+        }
+        if serde_json::to_value(&cfg.env)? != env0 {
+            bail!(
+                "{name} was trained in another environment than {}",
+                members[0].display()
+            );
+        }
+    }
+    let weights: Vec<PolicyWeights> = imported.into_iter().map(|m| m.weights).collect();
+    let mean = PolicyWeights::mean(&weights).map_err(|e| anyhow::anyhow!("soup: {e}"))?;
+    let record = SoupRecord {
+        members: members
+            .iter()
+            .zip(configs)
+            .map(|(p, config)| SoupMember {
+                file: p.display().to_string(),
+                config,
+            })
+            .collect(),
+    };
+    let names: Vec<&str> = record.members.iter().map(|m| m.file.as_str()).collect();
+    export_model(
+        &mean,
+        &record.members[0].config,
+        out,
+        &[(META_SOUP, serde_json::to_string(&names)?)],
+    )?;
+    write_atomic(
+        &soup_record_path(out),
+        serde_json::to_string_pretty(&record)?.as_bytes(),
+    )?;
+    Ok(record)
+}
+
+/// What `cdpr train` did./// What `cdpr train` did.
 pub struct Trained {
     /// The run's summary (also written next to the model).
     pub summary: TrainSummary,
@@ -520,6 +621,77 @@ mod tests {
         let err = export_checkpoint(&dir.join("bad.json"), &dir.join("x.onnx")).unwrap_err();
         assert!(format!("{err:#}").contains("unreadable"), "{err:#}");
         assert!(!dir.join("x.onnx").exists());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_soup_averages_its_members_and_refuses_ones_that_disagree() {
+        let dir = std::env::temp_dir().join(format!("cdpr-soup-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let member = |name: &str, edit: &dyn Fn(&mut TrainConfig)| {
+            let mut cfg = TrainConfig::default();
+            edit(&mut cfg);
+            let t = Trainer::new(cfg.clone(), Params::default());
+            let p = dir.join(name);
+            export_model(&t.weights(), &cfg, &p, &[]).unwrap();
+            (p, t.weights())
+        };
+        let led = |seed| {
+            move |c: &mut TrainConfig| {
+                c.seed = seed;
+                c.env.obstacle_lead_s = 0.5;
+            }
+        };
+        let (a, wa) = member("a.onnx", &led(1));
+        let (b, wb) = member("b.onnx", &led(2));
+        let (c, wc) = member("c.onnx", &led(3));
+        let out = dir.join("soup.onnx");
+        let record = soup(&[a.clone(), b.clone(), c.clone()], &out).unwrap();
+        assert_eq!(record.members.len(), 3);
+        assert_eq!(record.members[1].config.seed, 2);
+        let got = onnx::import(&std::fs::read(&out).unwrap()).unwrap();
+        assert_eq!(got.weights, PolicyWeights::mean(&[wa, wb, wc]).unwrap());
+        assert_eq!(got.meta(onnx::META_OBSTACLE_LEAD), Some("0.5"));
+        assert!(got.meta(META_SOUP).unwrap().contains("b.onnx"));
+        let written: SoupRecord =
+            serde_json::from_str(&std::fs::read_to_string(soup_record_path(&out)).unwrap())
+                .unwrap();
+        assert_eq!(written, record);
+        let p = SacPolicy::load(&out).unwrap();
+        assert_eq!(env_config_of(&p).obstacle_lead_s, 0.5);
+
+        // Members that mean other things by their inputs or outputs are not averaged, and
+        // nothing is written.
+        let out2 = dir.join("refused.onnx");
+        let (unled, _) = member("unled.onnx", &|c| c.seed = 4);
+        let err = soup(&[a.clone(), unled], &out2).unwrap_err();
+        assert!(
+            format!("{err:#}").contains(onnx::META_OBSTACLE_LEAD),
+            "{err:#}"
+        );
+        let (wider, _) = member("wider.onnx", &|c| {
+            led(5)(c);
+            c.env.lateral_offset_m = 0.3;
+        });
+        let err = soup(&[a.clone(), wider], &out2).unwrap_err();
+        assert!(
+            format!("{err:#}").contains("another environment"),
+            "{err:#}"
+        );
+        let (gained, _) = member("gained.onnx", &|c| {
+            led(6)(c);
+            c.output_gain = 1.1;
+        });
+        let err = soup(&[a.clone(), gained], &out2).unwrap_err();
+        assert!(format!("{err:#}").contains("action scale"), "{err:#}");
+        let err = soup(std::slice::from_ref(&a), &out2).unwrap_err();
+        assert!(format!("{err:#}").contains("at least two"), "{err:#}");
+        let err = soup(&[a.clone(), dir.join("nope.onnx")], &out2).unwrap_err();
+        assert!(format!("{err:#}").contains("cannot read"), "{err:#}");
+        std::fs::write(dir.join("junk.onnx"), b"junk").unwrap();
+        let err = soup(&[a, dir.join("junk.onnx")], &out2).unwrap_err();
+        assert!(format!("{err:#}").contains("junk.onnx"), "{err:#}");
+        assert!(!out2.exists());
         std::fs::remove_dir_all(&dir).ok();
     }
 }

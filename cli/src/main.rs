@@ -255,6 +255,16 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Average the weights of several exported policies fine-tuned from one network (a model
+    /// soup) into one ONNX file, with a record of its members beside it (`<out>.soup.json`).
+    Soup {
+        /// The members: ONNX files `cdpr train` or `cdpr export` wrote, with the same
+        /// environment, decision period, lead, choice of passing over and output gain.
+        members: Vec<PathBuf>,
+        /// The ONNX file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Draw training curves (accumulated reward against episodes, like the paper's Fig. 7) from
     /// the summaries `cdpr train` wrote.
     PlotTraining {
@@ -482,6 +492,16 @@ fn main() -> Result<()> {
             eprintln!(
                 "export: the policy after {updates} updates -> {}",
                 out.display()
+            );
+            Ok(())
+        }
+        Command::Soup { members, out } => {
+            let record = learn::soup(&members, &out)?;
+            eprintln!(
+                "soup: the mean of {} policies -> {} (record {})",
+                record.members.len(),
+                out.display(),
+                learn::soup_record_path(&out).display()
             );
             Ok(())
         }

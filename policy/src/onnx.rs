@@ -10,6 +10,8 @@
 //! Metadata (`metadata_props`): [`META_LAYOUT`] (the state layout version), [`META_DECISION`]
 //! (control periods per decision), [`META_TRAINING`] (the training configuration, JSON), and any
 //! extra entries the caller adds.
+//!
+//! [`import`] reads back a file [`export`] wrote (for `cdpr soup`, which averages several).
 
 use cdpr_sim::oac::{ACTION_DIM, STATE_DIM, STATE_LAYOUT_VERSION};
 use prost::Message;
@@ -228,4 +230,102 @@ pub fn read_metadata(bytes: &[u8]) -> Result<Vec<(String, String)>, String> {
         .into_iter()
         .map(|e| (e.key, e.value))
         .collect())
+}
+
+/// A file [`export`] wrote, read back: its weights and its metadata entries.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Imported {
+    /// The policy's numbers.
+    pub weights: PolicyWeights,
+    /// Every metadata entry, in the file's order.
+    pub metadata: Vec<(String, String)>,
+}
+
+impl Imported {
+    /// The value of metadata entry `key`.
+    pub fn meta(&self, key: &str) -> Option<&str> {
+        self.metadata
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_str())
+    }
+}
+
+/// Reads back a file that [`export`] wrote: the inverse of [`export`]. A graph of any other
+/// structure (another exporter, edited nodes, weights stored otherwise) is refused rather than
+/// guessed at: the imported weights, exported again with the same metadata, must give the same
+/// nodes, and every number must be where `export` puts it.
+pub fn import(bytes: &[u8]) -> Result<Imported, String> {
+    let m = pb::ModelProto::decode(bytes).map_err(|e| format!("not an ONNX model: {e}"))?;
+    let g = m.graph.as_ref().ok_or("the model has no graph")?;
+    let find = |name: &str| -> Result<&pb::TensorProto, String> {
+        g.initializer
+            .iter()
+            .find(|t| t.name == name)
+            .ok_or_else(|| format!("no initializer {name}: not a graph cdpr-train exported"))
+    };
+    let floats = |name: &str, dims: &[usize]| -> Result<Vec<f32>, String> {
+        let t = find(name)?;
+        let want: Vec<i64> = dims.iter().map(|&d| d as i64).collect();
+        let n: usize = dims.iter().product();
+        if t.data_type != DataType::Float as i32 || t.dims != want || t.float_data.len() != n {
+            return Err(format!(
+                "initializer {name}: dims {:?} with {} float numbers, expected {want:?}",
+                t.dims,
+                t.float_data.len()
+            ));
+        }
+        Ok(t.float_data.clone())
+    };
+    let dense = |name: &str| -> Result<Dense, String> {
+        let t = find(&format!("{name}.w"))?;
+        let (d_in, d_out) = match t.dims[..] {
+            [i, o] if i > 0 && o > 0 => (i as usize, o as usize),
+            _ => return Err(format!("{name}.w: dims {:?}, expected two", t.dims)),
+        };
+        Ok(Dense {
+            d_in,
+            d_out,
+            w: floats(&format!("{name}.w"), &[d_in, d_out])?,
+            b: floats(&format!("{name}.b"), &[d_out])?,
+        })
+    };
+    let features = (0..)
+        .map(|k| format!("features_{k}"))
+        .take_while(|n| find(&format!("{n}.w")).is_ok())
+        .map(|n| dense(&n))
+        .collect::<Result<Vec<_>, _>>()?;
+    let weights = PolicyWeights {
+        normaliser: crate::weights::Normaliser {
+            offset: floats("normalise_offset.c", &[STATE_DIM])?,
+            inv_scale: floats("normalise_scale.c", &[STATE_DIM])?,
+        },
+        attention_1: dense("attention_1")?,
+        attention_2: dense("attention_2")?,
+        features,
+        mean: dense("mean")?,
+        action_scale_mps: floats("action_scale.c", &[1])?[0],
+    };
+    weights.check()?;
+    if floats("attention_gain.c", &[1])? != [ATTENTION_GAIN] {
+        return Err("attention gain is not 28: not this policy's graph".into());
+    }
+    let metadata: Vec<(String, String)> = m
+        .metadata_props
+        .iter()
+        .map(|e| (e.key.clone(), e.value.clone()))
+        .collect();
+    let value = |key: &str| metadata.iter().find(|(k, _)| k == key).map(|(_, v)| v);
+    let decision: u32 = value(META_DECISION)
+        .ok_or("no decision period in the metadata")?
+        .parse()
+        .map_err(|e| format!("decision period: {e}"))?;
+    let training = value(META_TRAINING).ok_or("no training configuration in the metadata")?;
+    let again = pb::ModelProto::decode(&export(&weights, decision, training, &[])?[..])
+        .map_err(|e| e.to_string())?;
+    let again = again.graph.expect("export writes a graph");
+    if again.node != g.node || again.input != g.input || again.output != g.output {
+        return Err("the graph's nodes differ from what cdpr-train exports".into());
+    }
+    Ok(Imported { weights, metadata })
 }

@@ -179,6 +179,74 @@ impl PolicyWeights {
     }
 }
 
+impl PolicyWeights {
+    /// The element-wise mean of several policies' weights: a "model soup" (Wortsman et al.
+    /// 2022, "Model soups: averaging weights of multiple fine-tuned models improves accuracy
+    /// without increasing inference time"). It is a good policy only where the members are
+    /// fine-tunes of one network, which lie in one basin of the loss; of independently trained
+    /// networks it is not. The members must have the same layers, the same normalisation and
+    /// the same action scale (a mean of those would change what the network means, not refine
+    /// it). Means are taken in f64 and rounded once.
+    pub fn mean(members: &[PolicyWeights]) -> Result<PolicyWeights, String> {
+        let first = members.first().ok_or("a mean of no policies")?;
+        for (k, m) in members.iter().enumerate() {
+            m.check().map_err(|e| format!("member {k}: {e}"))?;
+            if m.normaliser != first.normaliser {
+                return Err(format!("member {k}: another observation normalisation"));
+            }
+            if m.action_scale_mps != first.action_scale_mps {
+                return Err(format!(
+                    "member {k}: action scale {} m/s, not {} m/s (another output gain)",
+                    m.action_scale_mps, first.action_scale_mps
+                ));
+            }
+            let shape = |w: &PolicyWeights| -> Vec<(usize, usize)> {
+                w.layers().map(|l| (l.d_in, l.d_out)).collect()
+            };
+            if shape(m) != shape(first) {
+                return Err(format!(
+                    "member {k}: layers {:?}, not {:?}",
+                    shape(m),
+                    shape(first)
+                ));
+            }
+        }
+        let n = members.len() as f64;
+        let avg = |f: &dyn Fn(&PolicyWeights) -> &[f32], len: usize| -> Vec<f32> {
+            (0..len)
+                .map(|i| (members.iter().map(|m| f64::from(f(m)[i])).sum::<f64>() / n) as f32)
+                .collect()
+        };
+        let layer = |pick: &dyn Fn(&PolicyWeights) -> &Dense| -> Dense {
+            let l = pick(first);
+            Dense {
+                d_in: l.d_in,
+                d_out: l.d_out,
+                w: avg(&|m| &pick(m).w, l.w.len()),
+                b: avg(&|m| &pick(m).b, l.b.len()),
+            }
+        };
+        Ok(PolicyWeights {
+            normaliser: first.normaliser.clone(),
+            attention_1: layer(&|m| &m.attention_1),
+            attention_2: layer(&|m| &m.attention_2),
+            features: (0..first.features.len())
+                .map(|k| layer(&|m| &m.features[k]))
+                .collect(),
+            mean: layer(&|m| &m.mean),
+            action_scale_mps: first.action_scale_mps,
+        })
+    }
+
+    /// Every fully-connected layer, input to output.
+    fn layers(&self) -> impl Iterator<Item = &Dense> {
+        [&self.attention_1, &self.attention_2]
+            .into_iter()
+            .chain(&self.features)
+            .chain([&self.mean])
+    }
+}
+
 fn relu(mut v: Vec<f32>) -> Vec<f32> {
     for x in v.iter_mut() {
         *x = x.max(0.0);

@@ -1,24 +1,15 @@
 //! A file that breaks the ONNX contract is refused with a message that says why.
 
+mod common;
+
 use std::path::Path;
 
 use cdpr_policy::onnx::{self, META_LAYOUT};
-use cdpr_policy::{Dense, Normaliser, PolicyError, PolicyWeights, SacPolicy};
+use cdpr_policy::{Normaliser, PolicyError, PolicyWeights, SacPolicy};
 use prost::Message;
 use tract_onnx::pb;
 
-fn dense(d_in: usize, d_out: usize, k: f32) -> Dense {
-    Dense {
-        d_in,
-        d_out,
-        w: (0..d_in * d_out)
-            .map(|i| ((i as f32) * 0.37 + k).sin() * 0.2)
-            .collect(),
-        b: (0..d_out)
-            .map(|i| (i as f32 * 0.1 + k).cos() * 0.05)
-            .collect(),
-    }
-}
+use common::dense;
 
 fn weights() -> PolicyWeights {
     PolicyWeights {

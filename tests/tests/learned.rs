@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use cdpr_coordinator::in_process::{ControllerKind, run_with};
-use cdpr_policy::{SacController, SacPolicy};
+use cdpr_policy::{PolicyWeights, SacController, SacPolicy, onnx};
 use cdpr_proto::params::Params;
 use cdpr_sim::run::Summary;
 use cdpr_tests::{inline, offset_low, shipped};
@@ -26,6 +26,32 @@ fn env_config(p: &SacPolicy) -> EnvConfig {
     serde_json::from_str::<TrainConfig>(json)
         .expect("a TrainConfig")
         .env
+}
+
+/// The committed file is what its record says: the mean of the members' weights
+/// (`cdpr soup`, `models/oac.soup.json`), not a file edited by hand or left from another run.
+#[test]
+fn the_committed_policy_is_the_soup_of_its_recorded_members() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let record: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(root.join("models/oac.soup.json")).expect("the soup's record"),
+    )
+    .expect("JSON");
+    let members: Vec<PolicyWeights> = record["members"]
+        .as_array()
+        .expect("a list of members")
+        .iter()
+        .map(|m| {
+            let file = root.join(m["file"].as_str().expect("a member's file"));
+            let bytes = std::fs::read(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
+            onnx::import(&bytes)
+                .expect("a member cdpr-train exported")
+                .weights
+        })
+        .collect();
+    assert!(members.len() >= 2, "{} members", members.len());
+    let committed = onnx::import(&std::fs::read(model()).unwrap()).expect("models/oac.onnx");
+    assert_eq!(committed.weights, PolicyWeights::mean(&members).unwrap());
 }
 
 /// 200 seeded episodes that neither training nor its evaluations used.
