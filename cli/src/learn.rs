@@ -39,6 +39,8 @@ pub struct TrainArgs {
     pub max_updates: Option<u64>,
     /// Go on from the checkpoint beside `out` if there is one.
     pub resume: bool,
+    /// Start from this ONNX file's policy ([`Trainer::set_policy`]).
+    pub init_policy: Option<PathBuf>,
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -190,7 +192,7 @@ pub fn soup(members: &[PathBuf], out: &Path) -> Result<SoupRecord> {
     Ok(record)
 }
 
-/// What `cdpr train` did./// What `cdpr train` did.
+/// What `cdpr train` did.
 pub struct Trained {
     /// The run's summary (also written next to the model).
     pub summary: TrainSummary,
@@ -255,6 +257,14 @@ pub fn train(args: TrainArgs) -> Result<Trained> {
     } else {
         Trainer::new(cfg.clone(), params)
     };
+    if let Some(p) = &args.init_policy {
+        let bytes = std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
+        let policy = onnx::import(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+        trainer
+            .set_policy(&policy.weights)
+            .map_err(|e| anyhow::anyhow!("--init-policy {}: {e}", p.display()))?;
+        eprintln!("train: the policy starts from {}", p.display());
+    }
     let cfg = trainer.cfg.clone();
     cfg.validate()?;
     eprintln!(

@@ -204,6 +204,10 @@ enum Command {
         /// Go on from `<out>.ckpt.json` if it exists.
         #[arg(long)]
         resume: bool,
+        /// Start from this exported policy's weights (a soup, say) in place of the run's own
+        /// or the checkpoint's; the critics and counters are the run's.
+        #[arg(long)]
+        init_policy: Option<PathBuf>,
     },
     /// Seeded episodes from the training distribution, the same for every controller.
     Eval {
@@ -406,6 +410,7 @@ fn main() -> Result<()> {
             max_minutes,
             max_updates,
             resume,
+            init_policy,
         } => {
             let learn::Trained {
                 summary,
@@ -418,6 +423,7 @@ fn main() -> Result<()> {
                 max_minutes,
                 max_updates,
                 resume,
+                init_policy,
             })?;
             let model = if wrote_model {
                 format!("model {}", out.display())

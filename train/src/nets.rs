@@ -151,6 +151,37 @@ impl Actor {
         load_dense(&mut self.log_std, &constant, device)
     }
 
+    /// Replaces the deterministic policy's layers (attention, feature extractor, mean head)
+    /// with `w`'s, keeping the log-std head: the inverse of [`Actor::to_weights`] (the
+    /// normalisation and the action scale are the caller's to check). Nothing changes unless
+    /// every layer has this actor's shape.
+    pub fn load_policy(&mut self, w: &PolicyWeights, device: &Device) -> Result<(), String> {
+        let mine: Vec<[usize; 2]> = self
+            .layers()
+            .iter()
+            .map(|l| l.weight.val().dims())
+            .collect();
+        let theirs: Vec<[usize; 2]> = [&w.attention_1, &w.attention_2]
+            .into_iter()
+            .chain(&w.features)
+            .chain([&w.mean])
+            .map(|d| [d.d_in, d.d_out])
+            .collect();
+        // The actor's layers end with the log-std head, which `w` has not.
+        if theirs[..] != mine[..mine.len() - 1] {
+            return Err(format!(
+                "the policy's layers are {theirs:?}, this actor's {:?}",
+                &mine[..mine.len() - 1]
+            ));
+        }
+        load_dense(&mut self.attention_1, &w.attention_1, device)?;
+        load_dense(&mut self.attention_2, &w.attention_2, device)?;
+        for (l, d) in self.features.iter_mut().zip(&w.features) {
+            load_dense(l, d, device)?;
+        }
+        load_dense(&mut self.mean, &w.mean, device)
+    }
+
     /// The deterministic action `tanh(mean)` in [-1, 1].
     pub fn deterministic(&self, x: Tensor<2>) -> Tensor<2> {
         self.forward(x).0.tanh()

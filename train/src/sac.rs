@@ -283,7 +283,7 @@ pub struct Sac {
     pub cfg: SacConfig,
     /// The input normalisation (fixed).
     pub normaliser: Normaliser,
-    device: Device,
+    pub(crate) device: Device,
     inner: Device,
     /// The policy (autodiff device).
     pub actor: Actor,

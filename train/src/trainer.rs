@@ -689,6 +689,33 @@ impl Trainer {
             .to_weights(&self.sac.normaliser, self.deployed_scale_mps())
     }
 
+    /// Goes on from the policy `w` (a file `cdpr train`, `cdpr export` or `cdpr soup` wrote, as
+    /// [`Trainer::weights`] gives it) instead of this run's own: its layers replace the
+    /// actor's, and a weight average or best evaluation begun before is dropped (they were of
+    /// the replaced policy). The critics, the log-std head and the counters stay. Refused,
+    /// with nothing changed, for another normalisation, another deployed action scale (output
+    /// gain) or other layers.
+    pub fn set_policy(&mut self, w: &PolicyWeights) -> Result<(), String> {
+        w.check()?;
+        if w.normaliser != self.sac.normaliser {
+            return Err("the policy has another observation normalisation".into());
+        }
+        if w.action_scale_mps != self.deployed_scale_mps() {
+            return Err(format!(
+                "the policy's action scale is {} m/s, this run deploys {} m/s (another \
+                 output_gain or action_scale_factor)",
+                w.action_scale_mps,
+                self.deployed_scale_mps()
+            ));
+        }
+        let device = self.sac.device.clone();
+        self.sac.actor.load_policy(w, &device)?;
+        self.average = None;
+        self.best = None;
+        self.best_weights = None;
+        Ok(())
+    }
+
     /// The norm each base's action is clamped to in the imitation's loss, in units of the
     /// action's scale (`TrainConfig::bc_clamped`).
     fn bc_clamp(&self) -> Option<f32> {

@@ -757,3 +757,52 @@ fn a_lead_outside_what_a_policy_file_may_carry_is_refused() {
     cfg.env.obstacle_lead_s = 0.5;
     assert!(cfg.validate().is_ok());
 }
+
+#[test]
+fn a_run_goes_on_from_a_given_policy_and_refuses_one_it_cannot_take() {
+    // The policy of another seed's run, handed to a fresh run: its weights are the run's now,
+    // and the imitation goes on from them (not from the run's own initialisation).
+    let mut cfg = imitation_alone(10, 1000);
+    cfg.seed = 11;
+    let given = weights_after(cfg.clone());
+    cfg.seed = 12;
+    let mut t = Trainer::new(cfg.clone(), Params::default());
+    let own = t.weights();
+    assert!(own != given);
+    t.set_policy(&given).unwrap();
+    assert!(t.weights() == given, "the given policy replaces the run's");
+    t.run(|_| {}, |_, _| {});
+    let from_given = t.weights();
+    let mut fresh = Trainer::new(cfg.clone(), Params::default());
+    fresh.run(|_| {}, |_, _| {});
+    assert!(from_given != given && from_given != fresh.weights());
+
+    // Another deployed scale, normalisation or shape: refused, the run's policy unchanged.
+    let mut t = Trainer::new(cfg, Params::default());
+    let before = t.weights();
+    let mut gained = given.clone();
+    gained.action_scale_mps *= 1.1;
+    let e = t.set_policy(&gained).unwrap_err();
+    assert!(e.contains("action scale"), "{e}");
+    let mut renormalised = given.clone();
+    renormalised.normaliser.offset[0] = 0.5;
+    let e = t.set_policy(&renormalised).unwrap_err();
+    assert!(e.contains("normalisation"), "{e}");
+    let mut narrower = given.clone();
+    let last = narrower.features.len() - 1;
+    narrower.features[last] = Dense {
+        d_in: narrower.features[last].d_in,
+        d_out: 16,
+        w: vec![0.0; narrower.features[last].d_in * 16],
+        b: vec![0.0; 16],
+    };
+    narrower.mean = Dense {
+        d_in: 16,
+        d_out: 8,
+        w: vec![0.0; 16 * 8],
+        b: vec![0.0; 8],
+    };
+    let e = t.set_policy(&narrower).unwrap_err();
+    assert!(e.contains("layers"), "{e}");
+    assert!(t.weights() == before, "a refused policy changes nothing");
+}
