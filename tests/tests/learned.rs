@@ -28,13 +28,15 @@ fn env_config(p: &SacPolicy) -> EnvConfig {
         .env
 }
 
-/// The committed file is what its record says: the mean of the members' weights
-/// (`cdpr soup`, `models/oac.soup.json`), not a file edited by hand or left from another run.
-#[test]
-fn the_committed_policy_is_the_soup_of_its_recorded_members() {
+/// Asserts that `file` is the mean of the weights of the members its record
+/// (`<file>.soup.json`) names (`cdpr soup`), not a file edited by hand or left from another run.
+fn assert_soup_of_recorded_members(file: &str) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let file = root.join(file);
+    let record_path = file.with_extension("soup.json");
     let record: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(root.join("models/oac.soup.json")).expect("the soup's record"),
+        &std::fs::read_to_string(&record_path)
+            .unwrap_or_else(|e| panic!("{}: {e}", record_path.display())),
     )
     .expect("JSON");
     let members: Vec<PolicyWeights> = record["members"]
@@ -42,16 +44,29 @@ fn the_committed_policy_is_the_soup_of_its_recorded_members() {
         .expect("a list of members")
         .iter()
         .map(|m| {
-            let file = root.join(m["file"].as_str().expect("a member's file"));
-            let bytes = std::fs::read(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
+            let p = root.join(m["file"].as_str().expect("a member's file"));
+            let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
             onnx::import(&bytes)
                 .expect("a member cdpr-train exported")
                 .weights
         })
         .collect();
     assert!(members.len() >= 2, "{} members", members.len());
-    let committed = onnx::import(&std::fs::read(model()).unwrap()).expect("models/oac.onnx");
-    assert_eq!(committed.weights, PolicyWeights::mean(&members).unwrap());
+    let soup = onnx::import(&std::fs::read(&file).unwrap()).expect("a soup cdpr soup wrote");
+    assert_eq!(
+        soup.weights,
+        PolicyWeights::mean(&members).unwrap(),
+        "{}",
+        file.display()
+    );
+}
+
+/// The committed file is the soup its record says, and so is the first generation its
+/// members were fine-tuned from (`docs/LEARNING.md`, "Session 16").
+#[test]
+fn the_committed_policy_is_the_soup_of_its_recorded_members() {
+    assert_soup_of_recorded_members("models/oac.onnx");
+    assert_soup_of_recorded_members("models/soup/session16-generation1.onnx");
 }
 
 /// 200 seeded episodes that neither training nor its evaluations used.
