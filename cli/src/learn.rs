@@ -15,7 +15,7 @@ use cdpr_train::deploy::{
 use cdpr_train::env::{EnvConfig, EpisodeStats};
 use cdpr_train::eval::{
     ApfController, BatchController, EvalReport, PolicyController, TtcController, detour_controller,
-    evaluate, progress_bar,
+    env_config_of, evaluate, progress_bar,
 };
 use cdpr_train::trainer::{Checkpoint, RunPaths, TrainConfig, TrainSummary, Trainer};
 use serde::{Deserialize, Serialize};
@@ -453,16 +453,6 @@ pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<Sc
             }
         },
     )?)
-}
-
-/// Loads the environment configuration a model was trained with (from its metadata), or the
-/// defaults.
-pub fn env_config_of(policy: &SacPolicy) -> EnvConfig {
-    policy
-        .training_config()
-        .and_then(|j| serde_json::from_str::<TrainConfig>(j).ok())
-        .map(|c| c.env)
-        .unwrap_or_default()
 }
 
 /// The detour planner's settings from a TOML file (`DetourConfig`), or its defaults.

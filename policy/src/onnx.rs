@@ -244,11 +244,15 @@ pub struct Imported {
 impl Imported {
     /// The value of metadata entry `key`.
     pub fn meta(&self, key: &str) -> Option<&str> {
-        self.metadata
-            .iter()
-            .find(|(k, _)| k == key)
-            .map(|(_, v)| v.as_str())
+        lookup(&self.metadata, key)
     }
+}
+
+fn lookup<'a>(metadata: &'a [(String, String)], key: &str) -> Option<&'a str> {
+    metadata
+        .iter()
+        .find(|(k, _)| k == key)
+        .map(|(_, v)| v.as_str())
 }
 
 /// Reads back a file that [`export`] wrote: the inverse of [`export`]. A graph of any other
@@ -315,12 +319,12 @@ pub fn import(bytes: &[u8]) -> Result<Imported, String> {
         .iter()
         .map(|e| (e.key.clone(), e.value.clone()))
         .collect();
-    let value = |key: &str| metadata.iter().find(|(k, _)| k == key).map(|(_, v)| v);
-    let decision: u32 = value(META_DECISION)
+    let decision: u32 = lookup(&metadata, META_DECISION)
         .ok_or("no decision period in the metadata")?
         .parse()
         .map_err(|e| format!("decision period: {e}"))?;
-    let training = value(META_TRAINING).ok_or("no training configuration in the metadata")?;
+    let training =
+        lookup(&metadata, META_TRAINING).ok_or("no training configuration in the metadata")?;
     let again = pb::ModelProto::decode(&export(&weights, decision, training, &[])?[..])
         .map_err(|e| e.to_string())?;
     let again = again.graph.expect("export writes a graph");

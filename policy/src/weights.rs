@@ -177,9 +177,7 @@ impl PolicyWeights {
         let m = self.mean.apply(&z);
         std::array::from_fn(|k| m[k].tanh() * self.action_scale_mps)
     }
-}
 
-impl PolicyWeights {
     /// The element-wise mean of several policies' weights: a "model soup" (Wortsman et al.
     /// 2022, "Model soups: averaging weights of multiple fine-tuned models improves accuracy
     /// without increasing inference time"). It is a good policy only where the members are
@@ -239,7 +237,7 @@ impl PolicyWeights {
     }
 
     /// Every fully-connected layer, input to output.
-    fn layers(&self) -> impl Iterator<Item = &Dense> {
+    pub fn layers(&self) -> impl Iterator<Item = &Dense> {
         [&self.attention_1, &self.attention_2]
             .into_iter()
             .chain(&self.features)

@@ -7,8 +7,7 @@
 use cdpr_policy::SacPolicy;
 use cdpr_proto::params::Params;
 use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
-use cdpr_train::eval::{BatchPolicy, PolicyController, evaluate};
-use cdpr_train::trainer::TrainConfig;
+use cdpr_train::eval::{BatchPolicy, PolicyController, env_config_of, evaluate};
 
 struct Mean(Vec<SacPolicy>);
 
@@ -40,11 +39,7 @@ fn main() -> anyhow::Result<()> {
         .iter()
         .map(|p| SacPolicy::load(std::path::Path::new(p)))
         .collect::<Result<Vec<_>, _>>()?;
-    let env_cfg = models[0]
-        .training_config()
-        .and_then(|j| serde_json::from_str::<TrainConfig>(j).ok())
-        .map(|c| c.env)
-        .unwrap_or_default();
+    let env_cfg = env_config_of(&models[0]);
     let mut ctrl = PolicyController {
         decision_periods: models[0].decision_periods(),
         policy: Mean(models),

@@ -49,6 +49,16 @@ impl BatchPolicy for cdpr_policy::SacPolicy {
     }
 }
 
+/// The environment configuration a model was trained with (from its metadata), or the
+/// defaults: the episodes `cdpr eval` draws for it.
+pub fn env_config_of(policy: &cdpr_policy::SacPolicy) -> EnvConfig {
+    policy
+        .training_config()
+        .and_then(|j| serde_json::from_str::<crate::trainer::TrainConfig>(j).ok())
+        .map(|c| c.env)
+        .unwrap_or_default()
+}
+
 /// The learned policy as an evaluation controller.
 pub struct PolicyController<P> {
     /// The policy.

@@ -161,12 +161,7 @@ impl Actor {
             .iter()
             .map(|l| l.weight.val().dims())
             .collect();
-        let theirs: Vec<[usize; 2]> = [&w.attention_1, &w.attention_2]
-            .into_iter()
-            .chain(&w.features)
-            .chain([&w.mean])
-            .map(|d| [d.d_in, d.d_out])
-            .collect();
+        let theirs: Vec<[usize; 2]> = w.layers().map(|d| [d.d_in, d.d_out]).collect();
         // The actor's layers end with the log-std head, which `w` has not.
         if theirs[..] != mine[..mine.len() - 1] {
             return Err(format!(
