@@ -154,8 +154,11 @@ impl Actor {
     /// Replaces the deterministic policy's layers (attention, feature extractor, mean head)
     /// with `w`'s, keeping the log-std head: the inverse of [`Actor::to_weights`] (the
     /// normalisation and the action scale are the caller's to check). Nothing changes unless
-    /// every layer has this actor's shape.
+    /// every layer has this actor's shape and only finite numbers.
     pub fn load_policy(&mut self, w: &PolicyWeights, device: &Device) -> Result<(), String> {
+        // Checked whole before the first layer is replaced, so that a bad layer late in `w`
+        // cannot leave the actor half loaded.
+        w.check()?;
         let mine: Vec<[usize; 2]> = self
             .layers()
             .iter()

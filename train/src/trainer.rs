@@ -696,7 +696,6 @@ impl Trainer {
     /// with nothing changed, for another normalisation, another deployed action scale (output
     /// gain) or other layers.
     pub fn set_policy(&mut self, w: &PolicyWeights) -> Result<(), String> {
-        w.check()?;
         if w.normaliser != self.sac.normaliser {
             return Err("the policy has another observation normalisation".into());
         }
