@@ -3,6 +3,25 @@
 
 use glam::DVec2;
 
+/// Why the motors could not apply a velocity.
+#[derive(Debug, thiserror::Error)]
+pub enum MotorsError {
+    /// The link to the motors (the motor controller's bus, or the simulator over the network)
+    /// failed.
+    #[error("motors link: {0}")]
+    Link(#[source] Box<dyn std::error::Error + Send + Sync>),
+    /// The motor controller refused the velocity.
+    #[error("motor controller refused ({vx_mps:+.3}, {vy_mps:+.3}) m/s: {reason}")]
+    Refused {
+        /// The velocity asked, m/s.
+        vx_mps: f64,
+        /// The velocity asked, m/s.
+        vy_mps: f64,
+        /// The controller's reason.
+        reason: String,
+    },
+}
+
 /// Where the agent sends the velocity it decided.
 pub trait Motors {
     /// Applies a planar velocity (m/s, F_I) for the coming period. `state_seq` is the snapshot
@@ -13,7 +32,7 @@ pub trait Motors {
         state_seq: u64,
         cmd_seq: u64,
         compute_us: f64,
-    ) -> anyhow::Result<()>;
+    ) -> Result<(), MotorsError>;
 }
 
 /// Motors that only log what they would do (for bench tests of the agent on a desk).
@@ -29,7 +48,7 @@ impl Motors for DryRun {
         _state_seq: u64,
         cmd_seq: u64,
         _compute_us: f64,
-    ) -> anyhow::Result<()> {
+    ) -> Result<(), MotorsError> {
         if self.last != Some(v_mps) {
             eprintln!(
                 "dry-run motors: v = ({:+.3}, {:+.3}) m/s (command {cmd_seq})",

@@ -12,9 +12,10 @@
 //! Lifecycle: `Idle` (no command yet, at rest) -> `Running` -> `Stopping` (decelerating at
 //! `stop_decel_mps2`) -> `Stopped` (at rest); from `Stopped` it resumes only once every peer is back,
 //! the state is fresh and a new, valid command arrives.
-#![warn(missing_docs)]
 
 pub mod hardware;
+#[cfg(feature = "node")]
+pub mod node;
 
 use std::collections::BTreeSet;
 

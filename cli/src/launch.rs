@@ -95,7 +95,7 @@ pub struct Launch<'a> {
     /// Scenario file.
     pub scenario: &'a Path,
     /// `realtime` or `lockstep`.
-    pub clock: &'a str,
+    pub clock: cdpr_net::Clock,
     /// `ttc`, `apf` or `sac`.
     pub controller: &'a str,
     /// The policy file for `sac`.
@@ -160,11 +160,29 @@ fn prepare_child(c: &mut Command, nice: i32) {
     }
 }
 
+/// The hidden first argument of `cdpr` that runs one of the node binaries inside it (`cdpr
+/// exec-node cdpr-sim node ...`): an installed `cdpr` alone can launch the whole system.
+pub const EXEC_NODE: &str = "exec-node";
+
+/// The node binaries `cdpr` carries inside it.
+pub const NODE_BINARIES: [&str; 3] = ["cdpr-sim", "cdpr-base-agent", "cdpr-coordinator"];
+
 /// The path of one of the project's binaries: in `$CDPR_BIN_DIR` if set, else next to this
 /// executable (or one folder up, for test executables in `target/*/deps`).
 pub fn sibling(name: &str) -> Result<PathBuf> {
-    let exe = std::env::current_exe()?;
-    let dir = exe.parent().context("no directory for the executable")?;
+    find_sibling(name).with_context(|| {
+        format!(
+            "{name} not found next to {}: build the whole workspace (cargo build --release --workspace)",
+            std::env::current_exe()
+                .map(|e| e.display().to_string())
+                .unwrap_or_default()
+        )
+    })
+}
+
+fn find_sibling(name: &str) -> Option<PathBuf> {
+    let exe = std::env::current_exe().ok()?;
+    let dir = exe.parent()?;
     let mut places: Vec<PathBuf> = Vec::new();
     if let Some(d) = std::env::var_os("CDPR_BIN_DIR") {
         places.push(PathBuf::from(d));
@@ -173,16 +191,24 @@ pub fn sibling(name: &str) -> Result<PathBuf> {
     if let Some(up) = dir.parent() {
         places.push(up.to_path_buf());
     }
-    places
-        .iter()
-        .map(|d| d.join(name))
-        .find(|p| p.exists())
-        .with_context(|| {
-            format!(
-                "{name} not found next to {}: build the whole workspace (cargo build --release --workspace)",
-                exe.display()
-            )
-        })
+    places.iter().map(|d| d.join(name)).find(|p| p.exists())
+}
+
+/// The command that starts node binary `name` (one of [`NODE_BINARIES`]): the binary next to
+/// this one where it is there (a workspace build), else this `cdpr` executable running it
+/// inside ([`EXEC_NODE`]; `cargo install --path cli` installs `cdpr` alone).
+pub fn node_command(name: &str) -> Result<Command> {
+    if let Some(p) = find_sibling(name) {
+        return Ok(Command::new(p));
+    }
+    let exe = std::env::current_exe()?;
+    let is_cdpr = exe.file_name().is_some_and(|f| f == "cdpr");
+    if !is_cdpr || !NODE_BINARIES.contains(&name) {
+        return sibling(name).map(Command::new);
+    }
+    let mut c = Command::new(exe);
+    c.args([EXEC_NODE, name]);
+    Ok(c)
 }
 
 impl Fleet {
@@ -202,24 +228,33 @@ impl Fleet {
             prefix: prefix.clone(),
             sim_endpoint: loopback(ports[5]),
         };
-        let agent = sibling("cdpr-base-agent")?;
         for id in 1..=4u8 {
-            let mut c = Command::new(&agent);
-            c.args(["--id", &id.to_string(), "--clock", opts.clock]);
+            let mut c = node_command("cdpr-base-agent")?;
+            c.args(["--id", &id.to_string(), "--clock", opts.clock.as_str()]);
             c.args(net_args(id as usize - 1));
             fleet
                 .procs
                 .spawn(format!("base-{id}"), c, agent_niceness())?;
         }
-        let mut c = Command::new(sibling("cdpr-coordinator")?);
+        let mut c = node_command("cdpr-coordinator")?;
         c.arg(opts.scenario);
-        c.args(["--controller", opts.controller, "--clock", opts.clock]);
+        c.args([
+            "--controller",
+            opts.controller,
+            "--clock",
+            opts.clock.as_str(),
+        ]);
         c.arg("--model").arg(opts.model);
         c.args(net_args(4));
         fleet.procs.spawn("coordinator".into(), c, 0)?;
-        let mut c = Command::new(sibling("cdpr-sim")?);
+        let mut c = node_command("cdpr-sim")?;
         c.arg("node").arg(opts.scenario);
-        c.args(["--clock", opts.clock, "--controller", opts.controller]);
+        c.args([
+            "--clock",
+            opts.clock.as_str(),
+            "--controller",
+            opts.controller,
+        ]);
         c.arg("--summary").arg(dir.join("summary.json"));
         c.arg("--events").arg(dir.join("events.jsonl"));
         if opts.trace {

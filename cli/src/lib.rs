@@ -1,7 +1,8 @@
 //! The `cdpr` command line's library: the localhost launcher of the distributed system and the
-//! Fig. 8 plot, so that tests drive the same code as the binary.
-#![warn(missing_docs)]
+//! Fig. 8 plot, the training commands and the benchmarks, so that tests drive the same code as
+//! the binary.
 
+pub mod bench;
 pub mod launch;
 pub mod learn;
 pub mod netbench;

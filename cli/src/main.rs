@@ -7,22 +7,23 @@
 //! - `cdpr eval --controller sac|apf|ttc --episodes N --seed S --json OUT`: seeded episodes.
 //! - `cdpr bench`: speed figures as one JSON object.
 
-use cdpr::learn::{self, DEFAULT_MODEL, EvalArgs, EvalController, TrainArgs};
+use cdpr::learn::{self, DEFAULT_MODEL, EvalArgs, EvalController};
 use cdpr::{launch, plot};
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
+use cdpr_closed_loop::{self as in_process, InProcessRun};
+use cdpr_coordinator::ControllerKind;
 use cdpr_coordinator::CycleOutput;
 use cdpr_coordinator::avoidance::AvoidanceController;
-use cdpr_coordinator::detour::Detour;
-use cdpr_coordinator::in_process::{self, ControllerKind, InProcessRun};
+use cdpr_net::Clock;
 use cdpr_policy::SacController;
 use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::Progress;
+use cdpr_teacher::Detour;
 use clap::{Parser, Subcommand, ValueEnum};
-use serde::Serialize;
 
 #[derive(Parser)]
 #[command(
@@ -35,14 +36,14 @@ struct Cli {
     command: Command,
 }
 
-/// Which controllers move the bases (see `cdpr_coordinator::in_process::ControllerKind`).
+/// Which controllers move the bases (see `cdpr_coordinator::ControllerKind`).
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum ControllerArg {
     /// The tracking controller alone (no obstacle avoidance, no target reset).
     Ttc,
     /// TTC fused with the artificial-potential-field avoidance baseline.
     Apf,
-    /// TTC fused with the learned SAC policy (`--model`, default models/oac.onnx).
+    /// TTC fused with the learned SAC policy (`--model`; default: the committed one, built in).
     Sac,
     /// TTC fused with the scripted detour planner that teaches the policy.
     Detour,
@@ -76,8 +77,8 @@ impl ControllerArg {
         detour: Option<&Path>,
     ) -> Result<Option<Box<dyn AvoidanceController>>> {
         Ok(match self {
-            ControllerArg::Ttc => ControllerKind::Ttc.avoidance(scenario),
-            ControllerArg::Apf => ControllerKind::Apf.avoidance(scenario),
+            ControllerArg::Ttc => cdpr_closed_loop::avoidance(ControllerKind::Ttc, scenario),
+            ControllerArg::Apf => cdpr_closed_loop::avoidance(ControllerKind::Apf, scenario),
             ControllerArg::Detour => Some(Box::new(Detour::new(
                 learn::detour_config(detour)?,
                 &scenario.params.robot,
@@ -103,19 +104,26 @@ enum EvalControllerArg {
     Detour,
 }
 
-/// The default controller: the learned policy when its file is there (`models/oac.onnx`, from a
-/// run at the repository's root), else the APF, with a note. The policy avoids the paper's two
-/// obstacles inside the fused coordinator without contact (tests/tests/learned.rs); it goes
-/// round the low one where the paper's passes over it (docs/LEARNING.md).
-fn default_controller() -> ControllerArg {
-    if Path::new(DEFAULT_MODEL).exists() {
-        ControllerArg::Sac
-    } else {
-        eprintln!(
-            "note: no {DEFAULT_MODEL} here (run from the repository's root): the APF controls"
-        );
-        ControllerArg::Apf
+/// The scenario of the main job (`cdpr demo`): the paper's low-obstacle experiment.
+const DEMO_SCENARIO: &str = "scenarios/low-obstacle.toml";
+
+/// [`DEMO_SCENARIO`], built in, for a `cdpr` run outside the repository.
+const BUILTIN_DEMO_SCENARIO: &str = include_str!("../../scenarios/low-obstacle.toml");
+
+/// The demo's scenario file: [`DEMO_SCENARIO`] where it is (a run at the repository's root),
+/// else the built-in copy written to a temporary file, which the nodes read.
+fn demo_scenario() -> Result<PathBuf> {
+    let here = PathBuf::from(DEMO_SCENARIO);
+    if here.exists() {
+        return Ok(here);
     }
+    let p = std::env::temp_dir().join(format!(
+        "cdpr-demo-{}-low-obstacle.toml",
+        std::process::id()
+    ));
+    std::fs::write(&p, BUILTIN_DEMO_SCENARIO)
+        .with_context(|| format!("cannot write the demo's scenario to {}", p.display()))?;
+    Ok(p)
 }
 
 #[derive(Subcommand)]
@@ -137,10 +145,9 @@ enum Command {
         distributed: bool,
         /// Clock of a distributed run: `realtime`, or `lockstep` (deterministic, as fast as the
         /// machine allows).
-        #[arg(long, default_value = "realtime")]
-        clock: String,
-        /// Which controller moves the bases (default: `sac` when models/oac.onnx exists, else
-        /// `apf`).
+        #[arg(long, value_enum, default_value_t = Clock::Realtime)]
+        clock: Clock,
+        /// Which controller moves the bases (default: `sac`, the committed policy).
         #[arg(long, value_enum)]
         controller: Option<ControllerArg>,
         /// The learned policy for `--controller sac`.
@@ -189,7 +196,7 @@ enum Command {
         /// beside it.
         #[arg(long, default_value = DEFAULT_MODEL)]
         out: PathBuf,
-        /// A TOML file of training settings (`cdpr_train::trainer::TrainConfig`).
+        /// A TOML file of training settings (`cdpr_train::TrainConfig`).
         #[arg(long)]
         config: Option<PathBuf>,
         /// Seed.
@@ -314,7 +321,33 @@ enum Command {
     },
 }
 
+/// Runs one of the node binaries inside this one (`cdpr exec-node NAME ARGS...`, started by the
+/// launcher where the node's own binary is not installed).
+fn exec_node(args: &[std::ffi::OsString]) -> Result<()> {
+    let Some(name) = args.first().and_then(|n| n.to_str()) else {
+        bail!(
+            "{}: which node? one of {:?}",
+            launch::EXEC_NODE,
+            launch::NODE_BINARIES
+        );
+    };
+    match name {
+        "cdpr-sim" => cdpr_sim_cli::main_from(args),
+        "cdpr-base-agent" => cdpr_base_agent::node::main_from(args),
+        "cdpr-coordinator" => cdpr_coordinator_node::main_from(args),
+        other => bail!(
+            "{}: no node {other:?}: one of {:?}",
+            launch::EXEC_NODE,
+            launch::NODE_BINARIES
+        ),
+    }
+}
+
 fn main() -> Result<()> {
+    let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
+    if args.get(1).is_some_and(|a| a == launch::EXEC_NODE) {
+        return exec_node(&args[2..]);
+    }
     // Before any thread: the ping-pong reference and the launched nodes use the same Zenoh
     // threading as the nodes themselves.
     cdpr_net::one_zenoh_thread();
@@ -334,14 +367,14 @@ fn main() -> Result<()> {
             trace,
             quiet,
         } => {
-            let controller = controller.unwrap_or_else(default_controller);
+            let controller = controller.unwrap_or(ControllerArg::Sac);
             if distributed && obstacle_lead_s.is_some() {
                 bail!("--obstacle-lead-s: for in-process runs only");
             }
             if distributed {
                 return run_distributed(
                     &scenario,
-                    &clock,
+                    clock,
                     controller,
                     &model,
                     summary.as_deref(),
@@ -393,15 +426,22 @@ fn main() -> Result<()> {
             println!("{json}");
             Ok(())
         }
-        Command::Demo { plot } => run_distributed(
-            Path::new("scenarios/low-obstacle.toml"),
-            "realtime",
-            default_controller(),
-            Path::new(DEFAULT_MODEL),
-            None,
-            Some(&plot),
-            None,
-        ),
+        Command::Demo { plot } => {
+            let scenario = demo_scenario()?;
+            let result = run_distributed(
+                &scenario,
+                Clock::Realtime,
+                ControllerArg::Sac,
+                Path::new(DEFAULT_MODEL),
+                None,
+                Some(&plot),
+                None,
+            );
+            if scenario != Path::new(DEMO_SCENARIO) {
+                std::fs::remove_file(&scenario).ok();
+            }
+            result
+        }
         Command::Train {
             stages,
             out,
@@ -412,15 +452,15 @@ fn main() -> Result<()> {
             resume,
             init_policy,
         } => {
-            let learn::Trained {
+            let cdpr_train::run::Trained {
                 summary,
                 wrote_model,
-            } = learn::train(TrainArgs {
+            } = learn::train(&cdpr_train::run::RunOptions {
                 stages,
                 out: out.clone(),
                 config,
                 seed,
-                max_minutes,
+                max_wall_s: max_minutes.map(|m| m * 60.0),
                 max_updates,
                 resume,
                 init_policy,
@@ -494,7 +534,7 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Export { checkpoint, out } => {
-            let updates = learn::export_checkpoint(&checkpoint, &out)?;
+            let updates = cdpr_train::files::export_checkpoint(&checkpoint, &out)?;
             eprintln!(
                 "export: the policy after {updates} updates -> {}",
                 out.display()
@@ -502,12 +542,12 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Soup { members, out } => {
-            let record = learn::soup(&members, &out)?;
+            let record = cdpr_train::soup::soup(&members, &out)?;
             eprintln!(
                 "soup: the mean of {} policies -> {} (record {})",
                 record.members.len(),
                 out.display(),
-                learn::soup_record_path(&out).display()
+                cdpr_train::soup::soup_record_path(&out).display()
             );
             Ok(())
         }
@@ -516,7 +556,7 @@ fn main() -> Result<()> {
             for p in &summaries {
                 let text = std::fs::read_to_string(p)
                     .with_context(|| format!("cannot read {}", p.display()))?;
-                let s: cdpr_train::trainer::TrainSummary = serde_json::from_str(&text)
+                let s: cdpr_train::record::TrainSummary = serde_json::from_str(&text)
                     .with_context(|| format!("{} is not a training summary", p.display()))?;
                 runs.push(s);
             }
@@ -538,11 +578,11 @@ fn main() -> Result<()> {
             network_only,
         } => {
             if network_only {
-                let net = network_bench(&scenario, network_s.max(1.0))?;
+                let net = cdpr::bench::network_bench(&scenario, network_s.max(1.0))?;
                 println!("{}", serde_json::to_string_pretty(&net)?);
                 Ok(())
             } else {
-                bench(&scenario, network_s)
+                cdpr::bench::bench(&scenario, network_s)
             }
         }
         Command::ZenohPong {
@@ -579,16 +619,13 @@ fn telemetry_line(t_s: f64, c: &CycleOutput) -> String {
 #[allow(clippy::too_many_arguments)]
 fn run_distributed(
     scenario_path: &Path,
-    clock: &str,
+    clock: Clock,
     controller: ControllerArg,
     model: &Path,
     summary_path: Option<&Path>,
     plot: Option<&Path>,
     trace_path: Option<&Path>,
 ) -> Result<()> {
-    if !matches!(clock, "realtime" | "lockstep") {
-        bail!("--clock {clock:?}: expected realtime or lockstep");
-    }
     let scenario = Scenario::from_file(scenario_path)?;
     if controller == ControllerArg::Sac {
         // Refuse a wrong model here, with the same message the coordinator node would give.
@@ -669,178 +706,4 @@ fn run_in_process(
         eprintln!();
     }
     Ok(run)
-}
-
-/// Median and 99th percentile.
-#[derive(Debug, Serialize)]
-struct Percentiles {
-    p50: f64,
-    p99: f64,
-    max: f64,
-    samples: usize,
-}
-
-fn percentiles(mut v: Vec<f64>) -> Percentiles {
-    v.sort_by(f64::total_cmp);
-    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-    Percentiles {
-        p50: at(0.5),
-        p99: at(0.99),
-        max: at(1.0),
-        samples: v.len(),
-    }
-}
-
-#[derive(Serialize)]
-struct Bench {
-    scenario: String,
-    ttc_solve_us: Percentiles,
-    coordinator_cycle_us: Percentiles,
-    ttc_sqp_iterations_mean: f64,
-    sim_control_periods_per_s: f64,
-    #[serde(flatten, skip_serializing_if = "Option::is_none")]
-    network: Option<NetworkBench>,
-    /// Which policy file the inference figures used.
-    policy_model: String,
-    /// One state through the policy with tract (the coordinator's path), us.
-    policy_inference_us: Percentiles,
-    /// The same file and states with onnxruntime from Python (`bench/policy_onnxruntime.py`),
-    /// when python3 with onnxruntime is installed.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    policy_inference_onnxruntime_us: Option<serde_json::Value>,
-    /// Median of one SAC update at batch 256 (burn, flex backend, one thread), ms.
-    sac_update_ms: f64,
-    /// Training-environment decisions per second (one environment, 5 control periods each).
-    env_steps_per_s: f64,
-}
-
-/// The distributed loop's figures, with the raw Zenoh reference measured in the same run.
-#[derive(Serialize)]
-struct NetworkBench {
-    /// From the sim publishing a state to an agent applying the command computed from it.
-    e2e_latency_us: Percentiles,
-    /// The same minus the coordinator's compute time for that cycle.
-    transport_overhead_us: Percentiles,
-    /// Raw Zenoh round trip between two processes, back to back.
-    zenoh_pingpong_us: Percentiles,
-    /// The same, one round trip per control period (as the loop sends): the processes sleep
-    /// between messages, as in the loop.
-    zenoh_pingpong_paced_us: Percentiles,
-    /// Size of the ping-pong message (a base command on the wire).
-    zenoh_pingpong_bytes: usize,
-    /// Raw Zenoh in the loop's own pattern and sizes, one state per control period: a state to
-    /// a relay process, four commands from it to four processes, each stamping its command on
-    /// receipt (`e2e_latency_us` with no control code: what the loop's transport costs at
-    /// least on this machine).
-    zenoh_fanout_paced_us: Percentiles,
-    /// Whether Zenoh's low-latency transport was on (`CDPR_LOW_LATENCY`).
-    low_latency_transport: bool,
-}
-
-/// Runs the distributed loop in real time for `network_s`, then the ping-pong references.
-fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBench> {
-    eprintln!(
-        "bench: {network_s} s of the distributed loop in real time, then raw Zenoh references"
-    );
-    // Read before the run: a bad scenario fails at once.
-    let scenario = Scenario::from_file(scenario_path)?;
-    let period = std::time::Duration::from_secs_f64(scenario.params.sim.control_period_s);
-    let sizes = cdpr::netbench::WireSizes::of(&scenario)?;
-    let lat = cdpr::netbench::distributed_latency(scenario_path, network_s)?;
-    if lat.e2e_us.is_empty() {
-        bail!("the distributed run recorded no latency sample");
-    }
-    // The ping-pong's message: a base command, the message of the last hop.
-    let bytes = sizes.command;
-    Ok(NetworkBench {
-        e2e_latency_us: percentiles(lat.e2e_us),
-        transport_overhead_us: percentiles(lat.transport_us),
-        zenoh_pingpong_us: percentiles(cdpr::netbench::pingpong(bytes, 2000, None)?),
-        zenoh_pingpong_paced_us: percentiles(cdpr::netbench::pingpong(bytes, 500, Some(period))?),
-        zenoh_pingpong_bytes: bytes,
-        zenoh_fanout_paced_us: percentiles(cdpr::netbench::fanout(sizes, 500, period)?),
-        low_latency_transport: cdpr_net::NetConfig::default().with_env()?.low_latency,
-    })
-}
-
-/// Times the policy: `model` if it exists, else a freshly initialised network exported the
-/// same way (same graph, same cost).
-fn policy_bench(model: &Path) -> Result<(String, Percentiles, Option<serde_json::Value>)> {
-    let (path, bytes) = if model.exists() {
-        (model.to_path_buf(), std::fs::read(model)?)
-    } else {
-        let sac = cdpr_train::sac::Sac::new(Default::default(), 1);
-        let w = sac.actor.to_weights(&sac.normaliser, 0.2);
-        let bytes = cdpr_policy::onnx::export(&w, 5, "{}", &[]).map_err(anyhow::Error::msg)?;
-        let tmp = std::env::temp_dir().join(format!("cdpr-bench-{}.onnx", std::process::id()));
-        std::fs::write(&tmp, &bytes)?;
-        (tmp, bytes)
-    };
-    let mut policy = cdpr_policy::SacPolicy::from_bytes(&bytes, &path)?;
-    let states: Vec<[f32; 28]> = (0..10_200)
-        .map(|k| std::array::from_fn(|j| ((k * 31 + j * 7) as f32 * 0.013).sin()))
-        .collect();
-    let mut us = Vec::with_capacity(10_000);
-    for (k, s) in states.iter().enumerate() {
-        let t = Instant::now();
-        let a = policy.act(s)?;
-        std::hint::black_box(a);
-        if k >= 200 {
-            us.push(t.elapsed().as_secs_f64() * 1e6);
-        }
-    }
-    let reference = std::process::Command::new("python3")
-        .arg("bench/policy_onnxruntime.py")
-        .arg(&path)
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .and_then(|o| serde_json::from_slice(&o.stdout).ok());
-    if path != model {
-        // The stand-in network's file served its purpose.
-        let _ = std::fs::remove_file(&path);
-    }
-    Ok((path.display().to_string(), percentiles(us), reference))
-}
-
-fn bench(scenario_path: &Path, network_s: f64) -> Result<()> {
-    let scenario = &Scenario::from_file(scenario_path)?;
-    let run = run_in_process(
-        scenario,
-        ControllerKind::Apf.avoidance(scenario),
-        false,
-        false,
-    )?;
-    if run.cycles.is_empty() {
-        bail!("the scenario has no control period");
-    }
-    let iters = run
-        .cycles
-        .iter()
-        .map(|c| c.ttc.sqp_iterations as f64)
-        .sum::<f64>()
-        / run.cycles.len() as f64;
-    let out = Bench {
-        scenario: scenario.name.clone(),
-        ttc_solve_us: percentiles(run.cycles.iter().map(|c| c.ttc.solve_us).collect()),
-        coordinator_cycle_us: percentiles(run.cycles.iter().map(|c| c.cycle_us).collect()),
-        ttc_sqp_iterations_mean: iters,
-        sim_control_periods_per_s: cdpr_sim::bench::run(100_000).control_periods_per_s,
-        network: None,
-        policy_model: String::new(),
-        policy_inference_us: percentiles(vec![0.0]),
-        policy_inference_onnxruntime_us: None,
-        sac_update_ms: cdpr_train::bench::sac_update_ms(256, 30),
-        env_steps_per_s: cdpr_train::bench::env_steps_per_s(20_000),
-    };
-    let mut out = out;
-    let (model, inference, reference) = policy_bench(Path::new(DEFAULT_MODEL))?;
-    out.policy_model = model;
-    out.policy_inference_us = inference;
-    out.policy_inference_onnxruntime_us = reference;
-    if network_s > 0.0 {
-        out.network = Some(network_bench(scenario_path, network_s)?);
-    }
-    println!("{}", serde_json::to_string_pretty(&out)?);
-    Ok(())
 }

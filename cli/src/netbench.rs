@@ -39,7 +39,7 @@ pub fn distributed_latency(scenario: &Path, seconds: f64) -> Result<LatencySampl
     std::fs::write(&short, toml::to_string(&value)?)?;
     let mut fleet = Fleet::start(&Launch {
         scenario: &short,
-        clock: "realtime",
+        clock: cdpr_net::Clock::Realtime,
         controller: "apf",
         model: std::path::Path::new(crate::learn::DEFAULT_MODEL),
         trace: false,

@@ -423,18 +423,18 @@ pub fn write_png(svg: &str, path: &Path) -> Result<()> {
 /// episodes against episodes (left), and the evaluation success rate against wall time (right),
 /// one colour per run (e.g. the two-stage run and the one-stage reference).
 #[must_use]
-pub fn training_curves(runs: &[cdpr_train::trainer::TrainSummary]) -> String {
+pub fn training_curves(runs: &[cdpr_train::record::TrainSummary]) -> String {
     const COLOURS: [&str; 4] = ["#0b3d91", "#d62728", "#009e73", "#e69f00"];
     let mut svg = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{W}\" height=\"490\" font-family=\"DejaVu Sans, sans-serif\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
     );
-    let label = |r: &cdpr_train::trainer::TrainSummary| {
+    let label = |r: &cdpr_train::record::TrainSummary| {
         let stages = if r.config.stages >= 2 {
             "two-stage (r1, then r2)"
         } else {
             "one-stage (r2 only)"
         };
-        if r.config.teacher && r.config.imitation_updates > 0 {
+        if r.config.imitation.teacher && r.config.imitation.updates > 0 {
             format!("{stages}, imitating the teacher first")
         } else {
             format!("{stages}, plain SAC")

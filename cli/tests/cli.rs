@@ -96,3 +96,37 @@ fn bench_prints_the_timing_figures() {
         assert!(v[k]["p99"].as_f64().unwrap() >= v[k]["p50"].as_f64().unwrap());
     }
 }
+
+/// `cdpr` run from a folder that is not the repository: the default policy is the one built
+/// into the binary, and a wrong path is an error that names it.
+#[test]
+fn the_default_policy_runs_from_any_folder_and_a_wrong_path_is_named() {
+    let dir = std::env::temp_dir().join(format!("cdpr-anywhere-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let scenario = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/high-obstacle.toml"
+    );
+    let run = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_cdpr"))
+            .args(["run", scenario, "--in-process", "--quiet"])
+            .args(extra)
+            .current_dir(&dir)
+            .output()
+            .expect("spawn cdpr")
+    };
+    let out = run(&[]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["controller"], "sac");
+    assert_eq!(summary["reached_goal"], true);
+    let out = run(&["--model", "models/missing.onnx"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("models/missing.onnx"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -8,7 +8,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use cdpr::launch::{Fleet, Launch, signal};
-use cdpr_coordinator::in_process::{ControllerKind, run};
+use cdpr_closed_loop::run;
+use cdpr_coordinator::ControllerKind;
 use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::{Summary, TracePoint};
 use serde::Deserialize;
@@ -120,8 +121,7 @@ fn a_learned_policy_runs_the_same_in_lockstep_and_in_process() {
     let scenario = Scenario::from_file(&path).unwrap();
     let c = cdpr_policy::SacController::load(&model, 0.2).unwrap();
     assert_eq!(c.policy().obstacle_lead_s(), 0.5);
-    let local =
-        cdpr_coordinator::in_process::run_with(&scenario, Some(Box::new(c)), true, |_| {}).unwrap();
+    let local = cdpr_closed_loop::run_with(&scenario, Some(Box::new(c)), true, |_| {}).unwrap();
     std::fs::remove_file(&model).ok();
     assert_eq!(dist.controller, "sac");
     assert_eq!(dist.collisions, local.summary.collisions);
@@ -154,7 +154,7 @@ fn moving_fleet() -> Fleet {
     let path = root().join("scenarios/straight.toml");
     let fleet = Fleet::start(&Launch {
         scenario: &path,
-        clock: "realtime",
+        clock: cdpr_net::Clock::Realtime,
         controller: "ttc",
         model: std::path::Path::new(cdpr::learn::DEFAULT_MODEL),
         trace: false,
@@ -344,18 +344,38 @@ fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The Python interpreter with Zenoh's Python API: `CDPR_PYTHON` if set (`.ci/run` sets it to
+/// the virtualenv it makes with `scripts/python-env`), else `.venv/bin/python` at the
+/// repository's root if that exists, else `python3`.
+fn python() -> std::path::PathBuf {
+    if let Some(p) = std::env::var_os("CDPR_PYTHON") {
+        return p.into();
+    }
+    let venv = root().join(".venv/bin/python");
+    if venv.exists() {
+        return venv;
+    }
+    "python3".into()
+}
+
 #[test]
 fn a_python_client_reads_the_state_and_adds_an_obstacle() {
-    let have_zenoh = Command::new("python3")
-        .args(["-c", "import zenoh"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !have_zenoh {
-        eprintln!("SKIPPED: Zenoh's Python API is not installed (pip install eclipse-zenoh)");
-        return;
+    let python = python();
+    let probe = Command::new(&python).args(["-c", "import zenoh"]).output();
+    match probe {
+        Err(e) => panic!(
+            "cannot run {}: {e} (run scripts/python-env, or set CDPR_PYTHON)",
+            python.display()
+        ),
+        Ok(o) => assert!(
+            o.status.success(),
+            "{} has no Zenoh Python API (run scripts/python-env, or set CDPR_PYTHON): {}",
+            python.display(),
+            String::from_utf8_lossy(&o.stderr)
+        ),
     }
     let fleet = moving_fleet();
-    let out = Command::new("python3")
+    let out = Command::new(&python)
         .arg(root().join("examples/python_client.py"))
         .args(["--connect", &fleet.sim_endpoint, "--prefix", &fleet.prefix])
         .output()

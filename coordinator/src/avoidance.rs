@@ -1,17 +1,31 @@
 //! Obstacle-avoidance controllers behind one interface: the 28-number OAC state in
-//! (`cdpr_sim::oac`, F_M), eight base velocities out (m/s, F_I axes).
+//! (`cdpr_oac`, F_M), eight base velocities out (m/s, F_I axes).
 //!
 //! [`Apf`] is the classical baseline, an artificial potential field; the learned SAC policy
 //! plugs into the same trait.
 
+use cdpr_oac::over::OverConfig;
+use cdpr_oac::{ACTION_DIM, OacState};
 use cdpr_proto::NUM_BASES;
+use cdpr_proto::frames::clamp_norm;
 use cdpr_proto::frames::nominal_direction;
 use cdpr_proto::params::RobotParams;
-use cdpr_sim::base::clamp_norm;
-use cdpr_sim::oac::{ACTION_DIM, OacState};
-use cdpr_sim::over::OverConfig;
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
+
+/// Which controllers move the bases, among those that need no model file: the TTC alone, the
+/// TTC fused with the APF, or with the scripted teacher (`cdpr-teacher`). The learned policy
+/// (`cdpr-policy`) is built from its file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerKind {
+    /// The tracking controller alone (no obstacle avoidance, no target reset).
+    Ttc,
+    /// The TTC fused with the artificial-potential-field avoidance baseline.
+    Apf,
+    /// The TTC fused with the scripted detour planner (the learned policy's teacher).
+    Detour,
+}
 
 /// An obstacle-avoidance controller (OAC): state in, base velocities out.
 pub trait AvoidanceController: Send {
@@ -28,12 +42,12 @@ pub trait AvoidanceController: Send {
     fn targets_beyond_obstacles(&self) -> bool {
         false
     }
-    /// How far ahead the obstacle's position in the state is led, s (`cdpr_sim::lead`): what
+    /// How far ahead the obstacle's position in the state is led, s (`cdpr_oac::lead`): what
     /// the controller was trained with; 0, the position as measured, for the others.
     fn obstacle_lead_s(&self) -> f64 {
         0.0
     }
-    /// The choice of passing over the controller was trained with (`cdpr_sim::over`): the
+    /// The choice of passing over the controller was trained with (`cdpr_oac::over`): the
     /// coordinator makes it and raises the avoidance target over an obstacle chosen to be
     /// passed over. `None` (the others): the target stays level.
     fn over_choice(&self) -> Option<OverConfig> {
@@ -42,7 +56,7 @@ pub trait AvoidanceController: Send {
 }
 
 /// Any avoidance controller seeing the obstacle led `lead_s` ahead of its measured motion
-/// (`cdpr_sim::lead`), as a policy trained with that lead does: the coordinator asks
+/// (`cdpr_oac::lead`), as a policy trained with that lead does: the coordinator asks
 /// [`AvoidanceController::obstacle_lead_s`] and leads the state's obstacle. For the teacher
 /// inside the coordinator as its students see the obstacle (`cdpr eval --in-coordinator
 /// --controller detour --obstacle-lead-s L`).
@@ -377,9 +391,9 @@ impl AvoidanceController for Apf {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cdpr_oac::build_state;
     use cdpr_proto::frames::nominal_bases;
     use cdpr_proto::msg::{ObstacleState, SCHEMA_VERSION, StateSnapshot};
-    use cdpr_sim::oac::build_state;
 
     fn state(target: DVec3, o: ObstacleState) -> OacState {
         let snap = StateSnapshot {

@@ -7,19 +7,19 @@
 
 use std::time::Instant;
 
-use cdpr_proto::frames::to_mp_frame;
+use cdpr_oac::lead::ObstacleLead;
+use cdpr_oac::over::OverChoice;
+use cdpr_oac::{ACTION_DIM, build_state, nearest_obstacle};
+use cdpr_proto::frames::{clamp_norm, to_mp_frame};
 use cdpr_proto::msg::StateSnapshot;
+use cdpr_proto::scenario::Scenario;
 use cdpr_proto::{NUM_BASES, Params};
-use cdpr_sim::base::clamp_norm;
-use cdpr_sim::lead::ObstacleLead;
-use cdpr_sim::oac::{ACTION_DIM, build_state, nearest_obstacle};
-use cdpr_sim::over::OverChoice;
 use glam::DVec2;
 
 use crate::avoidance::{AvoidanceController, to_action};
 use crate::fusion;
-use crate::target::{Target, TargetTracker};
-use crate::ttc::{Ttc, TtcOutput, TtcStatus};
+use crate::target::{Target, TargetConfig, TargetTracker};
+use crate::ttc::{Ttc, TtcConfig, TtcOutput, TtcStatus};
 
 /// Above this fusion weight the TTC's reference is re-seeded from the measured bases each period.
 pub const REFERENCE_FOLLOWS_ABOVE_ALPHA: f64 = 0.5;
@@ -55,6 +55,22 @@ pub struct Coordinator {
 }
 
 impl Coordinator {
+    /// The coordinator for a scenario: its parameters and trajectory, with any avoidance
+    /// controller (`None`: the TTC alone).
+    pub fn for_scenario_with(
+        scenario: &Scenario,
+        avoidance: Option<Box<dyn AvoidanceController>>,
+    ) -> Self {
+        let p = &scenario.params;
+        let ttc = Ttc::new(&p.ttc, &p.robot, TtcConfig::default());
+        let target = TargetTracker::new(
+            scenario.path(),
+            scenario.trajectory.speed_mps,
+            TargetConfig::default(),
+        );
+        Coordinator::new(p, ttc, target, avoidance)
+    }
+
     /// A coordinator tracking `target`, with an optional avoidance controller (without one, the
     /// TTC alone drives the bases).
     pub fn new(
@@ -169,9 +185,9 @@ impl Coordinator {
 mod tests {
     use std::sync::{Arc, Mutex};
 
+    use cdpr_oac::OacState;
     use cdpr_proto::msg::{ObstacleState, SCHEMA_VERSION};
     use cdpr_proto::scenario::Scenario;
-    use cdpr_sim::oac::OacState;
     use glam::DVec3;
 
     use super::*;
@@ -180,7 +196,7 @@ mod tests {
     /// is given.
     struct Recorder {
         lead_s: f64,
-        over: Option<cdpr_sim::over::OverConfig>,
+        over: Option<cdpr_oac::over::OverConfig>,
         targets: bool,
         seen: Arc<Mutex<Vec<DVec3>>>,
     }
@@ -195,7 +211,7 @@ mod tests {
         fn targets_beyond_obstacles(&self) -> bool {
             self.targets
         }
-        fn over_choice(&self) -> Option<cdpr_sim::over::OverConfig> {
+        fn over_choice(&self) -> Option<cdpr_oac::over::OverConfig> {
             self.over.clone()
         }
         fn act(&mut self, state: &OacState) -> [DVec2; NUM_BASES] {
@@ -232,7 +248,7 @@ mod tests {
 
     /// The heights (F_I) of the targets a controller saw over 1 s with a standing obstacle of
     /// height `h` 1 m ahead on the path: the first and the last.
-    fn target_heights(h: f64, over: Option<cdpr_sim::over::OverConfig>) -> (f64, f64) {
+    fn target_heights(h: f64, over: Option<cdpr_oac::over::OverConfig>) -> (f64, f64) {
         let seen = Arc::new(Mutex::new(Vec::new()));
         let recorder = Recorder {
             lead_s: 0.0,
@@ -258,7 +274,7 @@ mod tests {
     #[test]
     fn a_controller_trained_with_the_choice_of_passing_over_sees_the_target_raised_over_a_low_obstacle()
      {
-        let over = Some(cdpr_sim::over::OverConfig::default());
+        let over = Some(cdpr_oac::over::OverConfig::default());
         // Level until the obstacle has stood still for 0.5 s, then at the height of the pass:
         // the MP's bottom 10 cm over the top.
         let (first, last) = target_heights(0.33, over.clone());

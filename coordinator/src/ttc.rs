@@ -45,15 +45,14 @@
 //! commanded velocities are zero: the TTC never commands garbage.
 
 // Bases are addressed by index throughout: the index also picks their columns in the SOCP.
-#![allow(clippy::needless_range_loop)]
 
 use std::time::Instant;
 
+use cdpr_oac::geometry::lowest_point_in_balls;
 use cdpr_proto::NUM_BASES;
+use cdpr_proto::frames::clamp_norm;
 use cdpr_proto::frames::{anchor_of, eq15_partner};
 use cdpr_proto::params::{RobotParams, TtcParams};
-use cdpr_sim::base::clamp_norm;
-use cdpr_sim::geometry::lowest_point_in_balls;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,

@@ -10,11 +10,13 @@
 //!
 //! Only this crate depends on tract (the slowest crate of the stack to build); the onboard agent
 //! and the simulator never do.
-#![warn(missing_docs)]
 
 pub mod onnx;
 pub mod runtime;
 pub mod weights;
 
-pub use runtime::{PolicyError, SacController, SacPolicy};
-pub use weights::{ATTENTION_GAIN, Dense, Normaliser, PolicyWeights};
+pub use onnx::OnnxError;
+pub use runtime::{
+    BUILTIN_POLICY, DEFAULT_POLICY_PATH, PolicyError, SacController, SacPolicy, read_policy,
+};
+pub use weights::{ATTENTION_GAIN, Dense, Normaliser, PolicyWeights, SoupError, WeightsError};

@@ -13,24 +13,70 @@
 //!
 //! [`import`] reads back a file [`export`] wrote (for `cdpr soup`, which averages several).
 
-use cdpr_sim::oac::{ACTION_DIM, STATE_DIM, STATE_LAYOUT_VERSION};
+use cdpr_oac::{ACTION_DIM, STATE_DIM, STATE_LAYOUT_VERSION};
 use prost::Message;
 use tract_onnx::pb;
 use tract_onnx::pb::tensor_proto::DataType;
 use tract_onnx::pb::tensor_shape_proto::{Dimension, dimension};
 use tract_onnx::pb::type_proto;
 
-use crate::weights::{ATTENTION_GAIN, Dense, PolicyWeights};
+use crate::weights::{ATTENTION_GAIN, Dense, PolicyWeights, WeightsError};
 
-/// Metadata key: the OAC state layout version (`cdpr_sim::oac::STATE_LAYOUT_VERSION`).
+/// Why an ONNX file is not one the exporter wrote ([`import`], [`read_metadata`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OnnxError {
+    /// Not an ONNX protobuf at all.
+    #[error("not an ONNX model: {0}")]
+    Decode(#[from] prost::DecodeError),
+    /// The model holds no graph.
+    #[error("the model has no graph")]
+    NoGraph,
+    /// An initializer the exporter writes is missing.
+    #[error("no initializer {0}: not a graph cdpr-train exported")]
+    MissingInitializer(String),
+    /// An initializer has another type, shape or count of numbers.
+    #[error("initializer {name}: dims {dims:?} with {floats} float numbers, expected {expected:?}")]
+    Initializer {
+        /// Its name.
+        name: String,
+        /// Its dims.
+        dims: Vec<i64>,
+        /// How many floats it holds.
+        floats: usize,
+        /// The dims expected (empty: any two positive dims).
+        expected: Vec<i64>,
+    },
+    /// The attention gain is not the contract's.
+    #[error("attention gain is not 28: not this policy's graph")]
+    AttentionGain,
+    /// A metadata entry the exporter writes is missing.
+    #[error("no metadata entry {0}")]
+    MissingMetadata(&'static str),
+    /// A metadata entry does not parse.
+    #[error("metadata entry {key} = {value:?} does not parse")]
+    BadMetadata {
+        /// The entry.
+        key: &'static str,
+        /// Its value.
+        value: String,
+    },
+    /// The nodes differ from those the exporter writes for these weights.
+    #[error("the graph's nodes differ from what cdpr-train exports")]
+    ForeignGraph,
+    /// The numbers do not make a valid policy.
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+}
+
+/// Metadata key: the OAC state layout version (`cdpr_oac::STATE_LAYOUT_VERSION`).
 pub const META_LAYOUT: &str = "cdpr.state_layout_version";
 /// Metadata key: control periods per policy decision.
 pub const META_DECISION: &str = "cdpr.decision_periods";
 /// Metadata key: how far ahead the obstacle's position in the state was led in training, s
-/// (`cdpr_sim::lead`; absent: 0, the position as measured).
+/// (`cdpr_oac::lead`; absent: 0, the position as measured).
 pub const META_OBSTACLE_LEAD: &str = "cdpr.obstacle_lead_s";
 /// Metadata key: the choice of passing over the policy was trained with, JSON of
-/// `cdpr_sim::over::OverConfig` (absent: none, the target stays level).
+/// `cdpr_oac::over::OverConfig` (absent: none, the target stays level).
 pub const META_OVER_CHOICE: &str = "cdpr.over_choice";
 /// Metadata key: the training configuration, JSON.
 pub const META_TRAINING: &str = "cdpr.training_config";
@@ -142,7 +188,7 @@ pub fn export(
     decision_periods: u32,
     training_config_json: &str,
     metadata: &[(&str, String)],
-) -> Result<Vec<u8>, String> {
+) -> Result<Vec<u8>, WeightsError> {
     w.check()?;
     let mut g = Builder {
         nodes: Vec::new(),
@@ -204,7 +250,7 @@ pub fn export(
         producer_name: "cdpr-train".into(),
         producer_version: env!("CARGO_PKG_VERSION").into(),
         doc_string: "CDPR obstacle-avoidance policy (SAC, deterministic): state [N,28] in metres \
-                     (F_M, layout cdpr_sim::oac) -> action [N,8] in m/s"
+                     (F_M, layout cdpr_oac::state) -> action [N,8] in m/s"
             .into(),
         graph: Some(pb::GraphProto {
             name: "oac_policy".into(),
@@ -224,8 +270,8 @@ pub fn export(
 }
 
 /// The metadata entries of an ONNX file.
-pub fn read_metadata(bytes: &[u8]) -> Result<Vec<(String, String)>, String> {
-    let m = pb::ModelProto::decode(bytes).map_err(|e| format!("not an ONNX model: {e}"))?;
+pub fn read_metadata(bytes: &[u8]) -> Result<Vec<(String, String)>, OnnxError> {
+    let m = pb::ModelProto::decode(bytes)?;
     Ok(m.metadata_props
         .into_iter()
         .map(|e| (e.key, e.value))
@@ -259,33 +305,41 @@ fn lookup<'a>(metadata: &'a [(String, String)], key: &str) -> Option<&'a str> {
 /// structure (another exporter, edited nodes, weights stored otherwise) is refused rather than
 /// guessed at: the imported weights, exported again with the same metadata, must give the same
 /// nodes, and every number must be where `export` puts it.
-pub fn import(bytes: &[u8]) -> Result<Imported, String> {
-    let m = pb::ModelProto::decode(bytes).map_err(|e| format!("not an ONNX model: {e}"))?;
-    let g = m.graph.as_ref().ok_or("the model has no graph")?;
-    let find = |name: &str| -> Result<&pb::TensorProto, String> {
+pub fn import(bytes: &[u8]) -> Result<Imported, OnnxError> {
+    let m = pb::ModelProto::decode(bytes)?;
+    let g = m.graph.as_ref().ok_or(OnnxError::NoGraph)?;
+    let find = |name: &str| -> Result<&pb::TensorProto, OnnxError> {
         g.initializer
             .iter()
             .find(|t| t.name == name)
-            .ok_or_else(|| format!("no initializer {name}: not a graph cdpr-train exported"))
+            .ok_or_else(|| OnnxError::MissingInitializer(name.to_string()))
     };
-    let floats = |name: &str, dims: &[usize]| -> Result<Vec<f32>, String> {
+    let floats = |name: &str, dims: &[usize]| -> Result<Vec<f32>, OnnxError> {
         let t = find(name)?;
         let want: Vec<i64> = dims.iter().map(|&d| d as i64).collect();
         let n: usize = dims.iter().product();
         if t.data_type != DataType::Float as i32 || t.dims != want || t.float_data.len() != n {
-            return Err(format!(
-                "initializer {name}: dims {:?} with {} float numbers, expected {want:?}",
-                t.dims,
-                t.float_data.len()
-            ));
+            return Err(OnnxError::Initializer {
+                name: name.to_string(),
+                dims: t.dims.clone(),
+                floats: t.float_data.len(),
+                expected: want,
+            });
         }
         Ok(t.float_data.clone())
     };
-    let dense = |name: &str| -> Result<Dense, String> {
+    let dense = |name: &str| -> Result<Dense, OnnxError> {
         let t = find(&format!("{name}.w"))?;
         let (d_in, d_out) = match t.dims[..] {
             [i, o] if i > 0 && o > 0 => (i as usize, o as usize),
-            _ => return Err(format!("{name}.w: dims {:?}, expected two", t.dims)),
+            _ => {
+                return Err(OnnxError::Initializer {
+                    name: format!("{name}.w"),
+                    dims: t.dims.clone(),
+                    floats: t.float_data.len(),
+                    expected: vec![],
+                });
+            }
         };
         Ok(Dense {
             d_in,
@@ -312,24 +366,27 @@ pub fn import(bytes: &[u8]) -> Result<Imported, String> {
     };
     weights.check()?;
     if floats("attention_gain.c", &[1])? != [ATTENTION_GAIN] {
-        return Err("attention gain is not 28: not this policy's graph".into());
+        return Err(OnnxError::AttentionGain);
     }
     let metadata: Vec<(String, String)> = m
         .metadata_props
         .iter()
         .map(|e| (e.key.clone(), e.value.clone()))
         .collect();
-    let decision: u32 = lookup(&metadata, META_DECISION)
-        .ok_or("no decision period in the metadata")?
-        .parse()
-        .map_err(|e| format!("decision period: {e}"))?;
+    let decision =
+        lookup(&metadata, META_DECISION).ok_or(OnnxError::MissingMetadata(META_DECISION))?;
+    let decision: u32 = decision.parse().map_err(|_| OnnxError::BadMetadata {
+        key: META_DECISION,
+        value: decision.to_string(),
+    })?;
     let training =
-        lookup(&metadata, META_TRAINING).ok_or("no training configuration in the metadata")?;
-    let again = pb::ModelProto::decode(&export(&weights, decision, training, &[])?[..])
-        .map_err(|e| e.to_string())?;
-    let again = again.graph.expect("export writes a graph");
-    if again.node != g.node || again.input != g.input || again.output != g.output {
-        return Err("the graph's nodes differ from what cdpr-train exports".into());
+        lookup(&metadata, META_TRAINING).ok_or(OnnxError::MissingMetadata(META_TRAINING))?;
+    let again = pb::ModelProto::decode(&export(&weights, decision, training, &[])?[..])?;
+    let same = again
+        .graph
+        .is_some_and(|a| a.node == g.node && a.input == g.input && a.output == g.output);
+    if !same {
+        return Err(OnnxError::ForeignGraph);
     }
     Ok(Imported { weights, metadata })
 }

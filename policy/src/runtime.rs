@@ -8,15 +8,15 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use cdpr_coordinator::avoidance::{AvoidanceController, HeldDecision, velocities_of};
+use cdpr_oac::{ACTION_DIM, OacState, STATE_DIM, STATE_LAYOUT_VERSION};
 use cdpr_proto::NUM_BASES;
-use cdpr_sim::oac::{ACTION_DIM, OacState, STATE_DIM, STATE_LAYOUT_VERSION};
 use glam::DVec2;
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::dims;
 use tract_onnx::tract_core::internal::DimLike;
 
-use cdpr_sim::lead::MAX_LEAD_S;
-use cdpr_sim::over::OverConfig;
+use cdpr_oac::lead::MAX_LEAD_S;
+use cdpr_oac::over::OverConfig;
 
 use crate::onnx::{
     META_DECISION, META_LAYOUT, META_OBSTACLE_LEAD, META_OVER_CHOICE, META_TRAINING, read_metadata,
@@ -101,14 +101,33 @@ fn facts_of(model: &InferenceModel) -> Result<(String, String), String> {
     Ok((fmt(i), fmt(o)))
 }
 
-impl SacPolicy {
-    /// Loads and checks `path`.
-    pub fn load(path: &Path) -> Result<Self, PolicyError> {
-        let bytes = std::fs::read(path).map_err(|source| PolicyError::Read {
+/// Where the committed policy lies in the repository, and the default of every `--model`.
+pub const DEFAULT_POLICY_PATH: &str = "models/oac.onnx";
+
+/// The committed policy, built into every binary that runs the policy, so that they run from
+/// any folder.
+pub const BUILTIN_POLICY: &[u8] = include_bytes!("../../models/oac.onnx");
+
+/// The bytes of the policy file `path`. The default path ([`DEFAULT_POLICY_PATH`]) where no
+/// such file is (a binary run outside the repository) gives the built-in copy of the committed
+/// policy ([`BUILTIN_POLICY`]); any other missing or unreadable file is an error naming it.
+pub fn read_policy(path: &Path) -> Result<std::borrow::Cow<'static, [u8]>, PolicyError> {
+    if path == Path::new(DEFAULT_POLICY_PATH) && !path.exists() {
+        return Ok(std::borrow::Cow::Borrowed(BUILTIN_POLICY));
+    }
+    std::fs::read(path)
+        .map(std::borrow::Cow::Owned)
+        .map_err(|source| PolicyError::Read {
             path: path.to_path_buf(),
             source,
-        })?;
-        Self::from_bytes(&bytes, path)
+        })
+}
+
+impl SacPolicy {
+    /// Loads and checks `path` ([`read_policy`]: the default path falls back to the built-in
+    /// policy).
+    pub fn load(path: &Path) -> Result<Self, PolicyError> {
+        Self::from_bytes(&read_policy(path)?, path)
     }
 
     /// Loads and checks an ONNX file's bytes (`path` only names it in errors).
@@ -118,7 +137,7 @@ impl SacPolicy {
             path: p.clone(),
             why,
         };
-        let metadata = read_metadata(bytes).map_err(model_err)?;
+        let metadata = read_metadata(bytes).map_err(|e| model_err(e.to_string()))?;
         let get = |k: &str| {
             metadata
                 .iter()
@@ -226,13 +245,13 @@ impl SacPolicy {
         self.decision_periods
     }
 
-    /// How far ahead the obstacle's position was led in training, s (`cdpr_sim::lead`): the
+    /// How far ahead the obstacle's position was led in training, s (`cdpr_oac::lead`): the
     /// coordinator must build the state the same way.
     pub fn obstacle_lead_s(&self) -> f64 {
         self.obstacle_lead_s
     }
 
-    /// The choice of passing over it was trained with (`cdpr_sim::over`), if any: the
+    /// The choice of passing over it was trained with (`cdpr_oac::over`), if any: the
     /// coordinator must make it the same way.
     pub fn over_choice(&self) -> Option<&OverConfig> {
         self.over_choice.as_ref()

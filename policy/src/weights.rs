@@ -3,8 +3,102 @@
 //! Rust. The trainer fills it from its network; the exporter writes it as ONNX; tests compare
 //! tract's output of that file against [`PolicyWeights::forward`].
 
-use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
+use cdpr_oac::{ACTION_DIM, STATE_DIM};
 use serde::{Deserialize, Serialize};
+
+/// Why a policy's numbers cannot make the contract's graph.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WeightsError {
+    /// A layer's numbers do not fill its shape.
+    #[error("layer {layer}: {weights} weights and {biases} biases for {d_in}x{d_out}")]
+    LayerSize {
+        /// The layer.
+        layer: String,
+        /// Weights found.
+        weights: usize,
+        /// Biases found.
+        biases: usize,
+        /// Inputs.
+        d_in: usize,
+        /// Outputs.
+        d_out: usize,
+    },
+    /// A layer holds NaN or an infinity.
+    #[error("layer {layer}: non-finite weight")]
+    NotFinite {
+        /// The layer.
+        layer: String,
+    },
+    /// The normaliser does not have 28 offsets and 28 scales.
+    #[error("normaliser must have 28 offsets and scales")]
+    Normaliser,
+    /// The attention module does not map 28 -> hidden -> 28.
+    #[error("attention module must map 28 -> hidden -> 28")]
+    Attention,
+    /// A feature layer does not take its predecessor's outputs.
+    #[error("{layer} takes {inputs} inputs, not {expected}")]
+    Chain {
+        /// The layer.
+        layer: String,
+        /// Its inputs.
+        inputs: usize,
+        /// Its predecessor's outputs.
+        expected: usize,
+    },
+    /// The mean head does not map the last features to 8 velocities.
+    #[error("mean head must map {width} -> 8")]
+    MeanHead {
+        /// The last feature layer's width.
+        width: usize,
+    },
+    /// The action scale is not finite and positive.
+    #[error("action scale {0} m/s must be finite and positive")]
+    ActionScale(f32),
+}
+
+/// Why several policies cannot be averaged ([`PolicyWeights::mean`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SoupError {
+    /// No members.
+    #[error("a mean of no policies")]
+    NoMembers,
+    /// A member is not a valid policy.
+    #[error("member {member}: {source}")]
+    Invalid {
+        /// Its index.
+        member: usize,
+        /// What is wrong with it.
+        source: WeightsError,
+    },
+    /// A member normalises its observations otherwise.
+    #[error("member {member}: another observation normalisation")]
+    Normalisation {
+        /// Its index.
+        member: usize,
+    },
+    /// A member has another output gain.
+    #[error(
+        "member {member}: action scale {scale_mps} m/s, not {first_mps} m/s (another output gain)"
+    )]
+    ActionScale {
+        /// Its index.
+        member: usize,
+        /// Its scale, m/s.
+        scale_mps: f32,
+        /// The first member's, m/s.
+        first_mps: f32,
+    },
+    /// A member has other layers.
+    #[error("member {member}: layers {layers:?}, not {first:?}")]
+    Layers {
+        /// Its index.
+        member: usize,
+        /// Its layers' (inputs, outputs).
+        layers: Vec<(usize, usize)>,
+        /// The first member's.
+        first: Vec<(usize, usize)>,
+    },
+}
 
 /// A fully-connected layer `y = x W + b`, `W` stored row-major as `[d_in][d_out]` (burn's
 /// layout; ONNX Gemm with `transB = 0`).
@@ -35,18 +129,20 @@ impl Dense {
     }
 
     /// Whether the sizes agree and every number is finite.
-    pub fn check(&self, name: &str) -> Result<(), String> {
+    pub fn check(&self, name: &str) -> Result<(), WeightsError> {
         if self.w.len() != self.d_in * self.d_out || self.b.len() != self.d_out {
-            return Err(format!(
-                "layer {name}: {} weights and {} biases for {}x{}",
-                self.w.len(),
-                self.b.len(),
-                self.d_in,
-                self.d_out
-            ));
+            return Err(WeightsError::LayerSize {
+                layer: name.to_string(),
+                weights: self.w.len(),
+                biases: self.b.len(),
+                d_in: self.d_in,
+                d_out: self.d_out,
+            });
         }
         if !self.w.iter().chain(&self.b).all(|v| v.is_finite()) {
-            return Err(format!("layer {name}: non-finite weight"));
+            return Err(WeightsError::NotFinite {
+                layer: name.to_string(),
+            });
         }
         Ok(())
     }
@@ -125,10 +221,10 @@ pub struct PolicyWeights {
 
 impl PolicyWeights {
     /// Checks shapes and numbers: the graph must take 28 numbers and give 8.
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), WeightsError> {
         if self.normaliser.offset.len() != STATE_DIM || self.normaliser.inv_scale.len() != STATE_DIM
         {
-            return Err("normaliser must have 28 offsets and scales".into());
+            return Err(WeightsError::Normaliser);
         }
         self.attention_1.check("attention_1")?;
         self.attention_2.check("attention_2")?;
@@ -136,25 +232,26 @@ impl PolicyWeights {
             || self.attention_2.d_in != self.attention_1.d_out
             || self.attention_2.d_out != STATE_DIM
         {
-            return Err("attention module must map 28 -> hidden -> 28".into());
+            return Err(WeightsError::Attention);
         }
         let mut width = STATE_DIM;
         for (k, l) in self.features.iter().enumerate() {
             l.check(&format!("features[{k}]"))?;
             if l.d_in != width {
-                return Err(format!(
-                    "features[{k}] takes {} inputs, not {width}",
-                    l.d_in
-                ));
+                return Err(WeightsError::Chain {
+                    layer: format!("features[{k}]"),
+                    inputs: l.d_in,
+                    expected: width,
+                });
             }
             width = l.d_out;
         }
         self.mean.check("mean")?;
         if self.mean.d_in != width || self.mean.d_out != ACTION_DIM {
-            return Err(format!("mean head must map {width} -> 8"));
+            return Err(WeightsError::MeanHead { width });
         }
         if !(self.action_scale_mps.is_finite() && self.action_scale_mps > 0.0) {
-            return Err("action scale must be finite and positive".into());
+            return Err(WeightsError::ActionScale(self.action_scale_mps));
         }
         Ok(())
     }
@@ -185,28 +282,30 @@ impl PolicyWeights {
     /// networks it is not. The members must have the same layers, the same normalisation and
     /// the same action scale (a mean of those would change what the network means, not refine
     /// it). Means are taken in f64 and rounded once.
-    pub fn mean(members: &[PolicyWeights]) -> Result<PolicyWeights, String> {
-        let first = members.first().ok_or("a mean of no policies")?;
+    pub fn mean(members: &[PolicyWeights]) -> Result<PolicyWeights, SoupError> {
+        let first = members.first().ok_or(SoupError::NoMembers)?;
         for (k, m) in members.iter().enumerate() {
-            m.check().map_err(|e| format!("member {k}: {e}"))?;
+            m.check()
+                .map_err(|source| SoupError::Invalid { member: k, source })?;
             if m.normaliser != first.normaliser {
-                return Err(format!("member {k}: another observation normalisation"));
+                return Err(SoupError::Normalisation { member: k });
             }
             if m.action_scale_mps != first.action_scale_mps {
-                return Err(format!(
-                    "member {k}: action scale {} m/s, not {} m/s (another output gain)",
-                    m.action_scale_mps, first.action_scale_mps
-                ));
+                return Err(SoupError::ActionScale {
+                    member: k,
+                    scale_mps: m.action_scale_mps,
+                    first_mps: first.action_scale_mps,
+                });
             }
             let shape = |w: &PolicyWeights| -> Vec<(usize, usize)> {
                 w.layers().map(|l| (l.d_in, l.d_out)).collect()
             };
             if shape(m) != shape(first) {
-                return Err(format!(
-                    "member {k}: layers {:?}, not {:?}",
-                    shape(m),
-                    shape(first)
-                ));
+                return Err(SoupError::Layers {
+                    member: k,
+                    layers: shape(m),
+                    first: shape(first),
+                });
             }
         }
         let n = members.len() as f64;

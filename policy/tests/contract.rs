@@ -152,7 +152,7 @@ fn the_obstacle_lead_is_read_from_the_file_and_a_bad_one_refused() {
 #[test]
 fn the_choice_of_passing_over_is_read_from_the_file_and_a_bad_one_refused() {
     use cdpr_coordinator::avoidance::AvoidanceController;
-    use cdpr_sim::over::OverConfig;
+    use cdpr_oac::over::OverConfig;
     use onnx::META_OVER_CHOICE;
     let plain = onnx::export(&weights(), 1, "{}", &[]).unwrap();
     let p = SacPolicy::from_bytes(&plain, Path::new("plain.onnx")).unwrap();

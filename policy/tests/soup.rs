@@ -3,8 +3,8 @@
 
 mod common;
 
-use cdpr_policy::onnx::{self, META_DECISION, META_TRAINING};
-use cdpr_policy::{Normaliser, PolicyWeights};
+use cdpr_policy::onnx::{self, META_DECISION, META_TRAINING, OnnxError};
+use cdpr_policy::{Normaliser, PolicyWeights, SoupError, WeightsError};
 use prost::Message;
 use tract_onnx::pb;
 
@@ -43,18 +43,18 @@ fn edited(bytes: &[u8], f: impl FnOnce(&mut pb::GraphProto)) -> Vec<u8> {
 fn a_graph_other_than_the_exporters_is_not_read_back() {
     let good = onnx::export(&weights(0.0), 5, "{}", &[]).unwrap();
     let e = onnx::import(b"not protobuf \xff\xfe").unwrap_err();
-    assert!(e.contains("not an ONNX model"), "{e}");
+    assert!(matches!(e, OnnxError::Decode(_)), "{e}");
 
     let relu_to_sigmoid = edited(&good, |g| {
         let n = g.node.iter_mut().find(|n| n.op_type == "Relu").unwrap();
         n.op_type = "Sigmoid".into();
     });
     let e = onnx::import(&relu_to_sigmoid).unwrap_err();
-    assert!(e.contains("nodes differ"), "{e}");
+    assert_eq!(e, OnnxError::ForeignGraph);
 
     let no_mean_bias = edited(&good, |g| g.initializer.retain(|t| t.name != "mean.b"));
     let e = onnx::import(&no_mean_bias).unwrap_err();
-    assert!(e.contains("mean.b"), "{e}");
+    assert_eq!(e, OnnxError::MissingInitializer("mean.b".into()));
 
     let raw_data = edited(&good, |g| {
         let t = g
@@ -66,7 +66,10 @@ fn a_graph_other_than_the_exporters_is_not_read_back() {
         t.float_data.clear();
     });
     let e = onnx::import(&raw_data).unwrap_err();
-    assert!(e.contains("mean.w"), "{e}");
+    assert!(
+        matches!(&e, OnnxError::Initializer { name, floats: 0, .. } if name == "mean.w"),
+        "{e}"
+    );
 
     let nan = edited(&good, |g| {
         let t = g
@@ -77,7 +80,12 @@ fn a_graph_other_than_the_exporters_is_not_read_back() {
         t.float_data[3] = f32::NAN;
     });
     let e = onnx::import(&nan).unwrap_err();
-    assert!(e.contains("non-finite"), "{e}");
+    assert_eq!(
+        e,
+        OnnxError::Weights(WeightsError::NotFinite {
+            layer: "features[0]".into()
+        })
+    );
 }
 
 #[test]
@@ -133,26 +141,32 @@ fn the_mean_of_policies_is_the_mean_of_their_weights() {
 fn policies_that_cannot_be_averaged_are_refused_with_the_reason() {
     let a = weights(0.0);
     let e = PolicyWeights::mean(&[]).unwrap_err();
-    assert!(e.contains("no policies"), "{e}");
+    assert_eq!(e, SoupError::NoMembers);
 
     let mut wider = weights(0.3);
     wider.features[1] = dense(32, 40, 0.4);
     wider.mean = dense(40, 8, 0.5);
     let e = PolicyWeights::mean(&[a.clone(), wider]).unwrap_err();
-    assert!(e.contains("member 1") && e.contains("layers"), "{e}");
+    assert!(matches!(e, SoupError::Layers { member: 1, .. }), "{e}");
 
     let mut gained = weights(0.3);
     gained.action_scale_mps = 0.2;
     let e = PolicyWeights::mean(&[a.clone(), gained]).unwrap_err();
-    assert!(e.contains("action scale"), "{e}");
+    assert!(matches!(e, SoupError::ActionScale { member: 1, .. }), "{e}");
 
     let mut renormalised = weights(0.3);
     renormalised.normaliser.inv_scale[0] = 2.0;
     let e = PolicyWeights::mean(&[a.clone(), renormalised]).unwrap_err();
-    assert!(e.contains("normalisation"), "{e}");
+    assert_eq!(e, SoupError::Normalisation { member: 1 });
 
     let mut broken = weights(0.3);
     broken.mean.b.pop();
     let e = PolicyWeights::mean(&[a, broken]).unwrap_err();
-    assert!(e.contains("member 1") && e.contains("mean"), "{e}");
+    assert!(
+        matches!(
+            &e,
+            SoupError::Invalid { member: 1, source: WeightsError::LayerSize { layer, .. } } if layer == "mean"
+        ),
+        "{e}"
+    );
 }

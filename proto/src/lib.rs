@@ -9,7 +9,6 @@
 //! - [`msg`]: messages that cross the network (state snapshot, base command, base status), with a
 //!   schema version.
 //! - [`scenario`]: the scenario file format (SPEC section 9); [`path`]: the target polyline.
-#![warn(missing_docs)]
 
 pub mod error;
 pub mod frames;

@@ -3,7 +3,7 @@
 use std::io::Write;
 use std::process::{Command, Stdio};
 
-use cdpr_sim::geometry::lowest_point_in_balls;
+use cdpr_oac::geometry::lowest_point_in_balls;
 use glam::DVec3;
 
 fn cdpr_sim(args: &[&str], stdin: &str) -> std::process::Output {

@@ -280,8 +280,8 @@ impl<S: Shape> AsBody for Body<S> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::segment_hits_vertical_cylinder;
     use crate::tests_support::obstacle;
+    use cdpr_oac::geometry::segment_hits_vertical_cylinder;
     use cdpr_proto::frames::nominal_bases;
     use glam::DVec2;
 

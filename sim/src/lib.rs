@@ -7,21 +7,16 @@
 //! - [`collision`]: the five collision kinds with parry3d, with culling of far pairs.
 //! - [`mocap`]: motion-capture emulation (noise, dropout, latency).
 //! - [`world`]: everything together, stepped one control period at a time.
-//! - [`oac`]: the 28-number OAC state and the costs and rewards of eq. 2-12, 18, 19.
-//! - [`lead`]: the obstacle led ahead of its motion; [`over`]: the choice of passing over.
-//! - [`geometry`]: closed forms (lowest point inside the cable spheres, cable-cylinder contact).
 //! - [`run`]: the in-process scenario loop and its summary; [`bench`]: the speed benchmark.
-#![warn(missing_docs)]
+//!
+//! The controller's model (the OAC state, its costs, and the closed-form geometry the
+//! platform's tests check against) is the crate `cdpr-oac`, which the controllers share.
 
 pub mod base;
 pub mod bench;
 pub mod collision;
-pub mod geometry;
-pub mod lead;
 pub mod mocap;
-pub mod oac;
 pub mod obstacle;
-pub mod over;
 pub mod platform;
 pub mod run;
 pub mod world;

@@ -16,7 +16,7 @@
 //!
 //! Damping is linear viscous, `dv/dt = g - c v`, integrated exactly over a step.
 //! With damping, the motion settles at the lowest point inside all four spheres
-//! ([`crate::geometry::lowest_point_in_balls`]), which the tests check to 1e-4 m.
+//! ([`cdpr_oac::geometry::lowest_point_in_balls`]), which the tests check to 1e-4 m.
 
 use glam::DVec3;
 
@@ -216,8 +216,8 @@ pub fn settle_start(anchors: &[DVec3; NUM_BASES], cable_length_m: f64) -> DVec3 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::lowest_point_in_balls;
     use crate::tests_support::square_anchors;
+    use cdpr_oac::geometry::lowest_point_in_balls;
 
     fn model() -> PlatformModel {
         PlatformModel::from_params(&cdpr_proto::Params::default())

@@ -10,9 +10,9 @@ use glam::{DVec2, DVec3};
 use crate::NUM_BASES;
 use crate::base::OmniBase;
 use crate::collision::{CollisionChecker, CollisionReport};
-use crate::geometry::lowest_point_in_balls;
 use crate::obstacle::Obstacle;
 use crate::platform::{Platform, PlatformModel};
+use cdpr_oac::geometry::lowest_point_in_balls;
 
 /// Why the simulator refused an input.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

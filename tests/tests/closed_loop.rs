@@ -1,7 +1,8 @@
 //! The in-process closed loop (sim + coordinator) on shipped scenarios and on scenarios the
 //! shipped set does not list, with the numbers the control issue asks for.
 
-use cdpr_coordinator::in_process::{ControllerKind, run};
+use cdpr_closed_loop::run;
+use cdpr_coordinator::ControllerKind;
 use cdpr_sim::run::Summary;
 use cdpr_tests::{inline, offset_low, shipped};
 
@@ -108,7 +109,7 @@ fn the_closed_loop_is_deterministic() {
 
 /// One of the paper's experiments with the detour teacher, its over mode on or off.
 fn with_teacher(name: &str, over: bool) -> Summary {
-    use cdpr_coordinator::detour::DetourConfig;
+    use cdpr_teacher::DetourConfig;
     let cfg = DetourConfig {
         over,
         ..DetourConfig::default()
@@ -118,23 +119,23 @@ fn with_teacher(name: &str, over: bool) -> Summary {
 
 fn with_teacher_config(
     sc: &cdpr_proto::scenario::Scenario,
-    cfg: cdpr_coordinator::detour::DetourConfig,
+    cfg: cdpr_teacher::DetourConfig,
 ) -> Summary {
-    let oac = cdpr_coordinator::detour::Detour::new(cfg, &sc.params.robot);
-    cdpr_coordinator::in_process::run_with(sc, Some(Box::new(oac)), false, |_| {})
+    let oac = cdpr_teacher::Detour::new(cfg, &sc.params.robot);
+    cdpr_closed_loop::run_with(sc, Some(Box::new(oac)), false, |_| {})
         .unwrap()
         .summary
 }
 
 #[test]
 fn the_detour_teacher_told_the_choice_passes_over_low_obstacles_that_stand_still() {
-    // `over_told`: the coordinator makes the choice of `cdpr_sim::over` and raises the
+    // `over_told`: the coordinator makes the choice of `cdpr_oac::over` and raises the
     // avoidance target over a low obstacle that stands still; the teacher passes over where the
     // target is raised. The paper's two experiments and two unlisted ones: a low obstacle
     // standing on a diagonal path from the start (over), and one that stops 0.12 m off the
     // path (round: the line from it to the avoidance target beyond it then runs 0.35 m beside
     // the MP, more than `OverConfig::max_offset_m`).
-    let cfg = cdpr_coordinator::detour::DetourConfig {
+    let cfg = cdpr_teacher::DetourConfig {
         over_told: true,
         ..Default::default()
     };
@@ -168,7 +169,7 @@ fn the_detour_teacher_passes_over_the_low_obstacle_only_in_its_over_mode() {
         }
     }
     // `cdpr run --controller detour` runs the default settings.
-    let default = cdpr_coordinator::detour::DetourConfig::default().over;
+    let default = cdpr_teacher::DetourConfig::default().over;
     let s = summary(&shipped("low-obstacle"), ControllerKind::Detour);
     assert_eq!(s, with_teacher("low-obstacle", default));
 }

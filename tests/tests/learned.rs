@@ -5,15 +5,16 @@
 
 use std::path::{Path, PathBuf};
 
-use cdpr_coordinator::in_process::{ControllerKind, run_with};
+use cdpr_closed_loop::run_with;
+use cdpr_coordinator::ControllerKind;
 use cdpr_policy::{PolicyWeights, SacController, SacPolicy, onnx};
 use cdpr_proto::params::Params;
 use cdpr_sim::run::Summary;
 use cdpr_tests::{inline, offset_low, shipped};
+use cdpr_train::TrainConfig;
 use cdpr_train::deploy::{DeployConfig, evaluate_in_coordinator};
 use cdpr_train::env::EnvConfig;
 use cdpr_train::eval::{ApfController, PolicyController, evaluate};
-use cdpr_train::trainer::TrainConfig;
 
 fn model() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/oac.onnx")
@@ -62,11 +63,11 @@ fn assert_soup_of_recorded_members(file: &str) {
 }
 
 /// The committed file is the soup its record says, and so is the first generation its
-/// members were fine-tuned from (`docs/LEARNING.md`, "Session 16").
+/// members were fine-tuned from (`docs/LEARNING.md`, "The committed policy").
 #[test]
 fn the_committed_policy_is_the_soup_of_its_recorded_members() {
     assert_soup_of_recorded_members("models/oac.onnx");
-    assert_soup_of_recorded_members("models/soup/session16-generation1.onnx");
+    assert_soup_of_recorded_members("models/soup/generation1.onnx");
 }
 
 /// 200 seeded episodes that neither training nor its evaluations used.
@@ -111,7 +112,7 @@ fn with_sac(s: &cdpr_proto::scenario::Scenario) -> Summary {
 }
 
 /// The paper's two experiments inside the full coordinator: over the low obstacle once it has
-/// stopped (the choice of passing over, `cdpr_sim::over`, raises the policy's target over it)
+/// stopped (the choice of passing over, `cdpr_oac::over`, raises the policy's target over it)
 /// and round the high one, without contact, reaching the goal.
 #[test]
 fn sac_passes_over_the_low_obstacle_and_round_the_high_one() {
@@ -178,9 +179,7 @@ path = [{ t_s = 0.0, xy = [-1.2, 1.6] }, { t_s = 6.0, xy = [-1.2, 1.6] }, { t_s 
 /// Twenty random scenarios like the paper's experiments (a straight path at 0.06 m/s, an
 /// obstacle of the training ranges that stops on it, half of them moving in first) through the
 /// full coordinator: the policy trained with rollouts inside the coordinator reaches the goal
-/// without contact in nearly all of them (measured for the session-10 policy: 20 of 20 with
-/// this seed; 92 of 100 with seed 2027 and 96 with 2028, its teacher 95 with 2027), clearly
-/// more than the APF (13 of 20).
+/// without contact in nearly all of them, clearly more often than the APF.
 #[test]
 fn sac_avoids_random_obstacles_inside_the_coordinator() {
     let params = Params::default();
@@ -197,7 +196,8 @@ fn sac_avoids_random_obstacles_inside_the_coordinator() {
     let (report, each) =
         evaluate_in_coordinator("sac", &mut sac, &cfg, &env, 20, 20_261_215, |_, _| {}).unwrap();
     assert!(report.success_rate >= 0.9, "{report:#?} {each:#?}");
-    let mut apf = |s: &cdpr_proto::scenario::Scenario| ControllerKind::Apf.avoidance(s);
+    let mut apf =
+        |s: &cdpr_proto::scenario::Scenario| cdpr_closed_loop::avoidance(ControllerKind::Apf, s);
     let (apf, _) =
         evaluate_in_coordinator("apf", &mut apf, &cfg, &env, 20, 20_261_215, |_, _| {}).unwrap();
     assert!(

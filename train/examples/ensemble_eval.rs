@@ -4,9 +4,9 @@
 //! The episodes are the first model's (its training configuration's environment), as
 //! `cdpr eval` builds them.
 
+use cdpr_oac::{ACTION_DIM, STATE_DIM};
 use cdpr_policy::SacPolicy;
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
 use cdpr_train::eval::{BatchPolicy, PolicyController, env_config_of, evaluate};
 
 struct Mean(Vec<SacPolicy>);
@@ -39,7 +39,7 @@ fn main() -> anyhow::Result<()> {
         .iter()
         .map(|p| SacPolicy::load(std::path::Path::new(p)))
         .collect::<Result<Vec<_>, _>>()?;
-    let env_cfg = env_config_of(&models[0]);
+    let env_cfg = env_config_of(&models[0])?;
     let mut ctrl = PolicyController {
         decision_periods: models[0].decision_periods(),
         policy: Mean(models),

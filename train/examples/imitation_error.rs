@@ -4,9 +4,9 @@
 //! `cargo run --release -p cdpr-train --example imitation_error -- DETOUR.toml MODEL.onnx
 //! [EPISODES] [SEED]` (200 episodes of seed 77 by default).
 
-use cdpr_coordinator::detour::{Detour, DetourConfig};
+use cdpr_oac::IDX_HEIGHT;
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::IDX_HEIGHT;
+use cdpr_teacher::{Detour, DetourConfig};
 use cdpr_train::env::EnvConfig;
 use cdpr_train::eval::teacher_episodes;
 

@@ -7,12 +7,12 @@
 //! episodes of another seed. Every 10,000 updates it prints the training loss and the RMS error
 //! (m/s) on the test set, going round and passing over apart.
 
-use cdpr_coordinator::detour::{Detour, DetourConfig};
 use cdpr_proto::params::Params;
+use cdpr_teacher::{Detour, DetourConfig};
+use cdpr_train::TrainConfig;
 use cdpr_train::env::EnvConfig;
 use cdpr_train::eval::{TeacherStep, teacher_episodes};
 use cdpr_train::sac::{Replay, Sac, SacConfig, Transition};
-use cdpr_train::trainer::TrainConfig;
 
 /// Every decision of `n` teacher episodes of `seed`.
 fn steps(det: &Detour, cfg: &EnvConfig, params: &Params, seed: u64, n: u64) -> Vec<TeacherStep> {

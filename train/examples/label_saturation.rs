@@ -6,9 +6,9 @@
 //! gains on the policy's output (`TrainConfig::output_gain`), the RMS distance of what the bases
 //! would receive (each base's velocity times the gain, clamped to v_max) from the labels.
 
-use cdpr_coordinator::detour::{Detour, DetourConfig};
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::params::Params;
+use cdpr_teacher::{Detour, DetourConfig};
 use cdpr_train::env::EnvConfig;
 use cdpr_train::eval::labelled_episodes;
 

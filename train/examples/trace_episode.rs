@@ -8,10 +8,10 @@
 //! (`obstacle_lead_s`) and with `TRACE_OVER=1` the choice of passing over (`over`).
 
 use cdpr_coordinator::avoidance::to_action;
-use cdpr_coordinator::detour::{Detour, DetourConfig};
+use cdpr_oac::{OacState, RewardStage};
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::{OacState, RewardStage};
+use cdpr_teacher::{Detour, DetourConfig};
 use cdpr_train::env::{Env, EnvConfig, episode_seed};
 
 fn main() -> anyhow::Result<()> {
@@ -35,7 +35,7 @@ fn main() -> anyhow::Result<()> {
         env_cfg.obstacle_lead_s = l.parse()?;
     }
     if std::env::var("TRACE_OVER").is_ok() {
-        env_cfg.over = Some(cdpr_sim::over::OverConfig::default());
+        env_cfg.over = Some(cdpr_oac::over::OverConfig::default());
     }
     let mut env = Env::new(
         env_cfg,

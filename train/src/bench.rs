@@ -2,8 +2,8 @@
 
 use std::time::Instant;
 
+use cdpr_oac::{ACTION_DIM, RewardStage, STATE_DIM};
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::{ACTION_DIM, RewardStage, STATE_DIM};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -10,18 +10,18 @@
 //! fused commands cancel and the formation stalls (docs/LEARNING.md). Labels of exactly those
 //! states teach it what the teacher would do there.
 
-use cdpr_sim::over::OverConfig;
+use cdpr_oac::over::OverConfig;
 use std::sync::{Arc, Mutex};
 
+use cdpr_closed_loop::run_with;
 use cdpr_coordinator::avoidance::{AvoidanceController, HeldDecision, to_action, velocities_of};
-use cdpr_coordinator::detour::Detour;
-use cdpr_coordinator::in_process::run_with;
+use cdpr_oac::{ACTION_DIM, OacState, STATE_DIM};
 use cdpr_policy::PolicyWeights;
 use cdpr_proto::error::check_positive;
 use cdpr_proto::scenario::Scenario;
 use cdpr_proto::{ConfigError, NUM_BASES};
-use cdpr_sim::oac::{ACTION_DIM, OacState, STATE_DIM};
 use cdpr_sim::run::Summary;
+use cdpr_teacher::Detour;
 use glam::DVec2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -370,8 +370,8 @@ pub fn evaluate_in_coordinator(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cdpr_coordinator::detour::DetourConfig;
     use cdpr_proto::params::Params;
+    use cdpr_teacher::DetourConfig;
 
     #[test]
     fn settings_that_give_no_scenario_are_an_error() {

@@ -27,18 +27,16 @@
 //! bases' acceleration limit from `a_max_range_mps2`). The observation normalisation is part of
 //! the network (see `nets`), so the ONNX file carries it.
 
+use cdpr_oac::lead::ObstacleLead;
+use cdpr_oac::over::{Choice, OverChoice, OverConfig};
+use cdpr_oac::{ACTION_DIM, Costs, IDX_OBSTACLE, OacState, RewardStage, STATE_DIM, build_state};
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::frames::{anchor_of, clamp_norm};
 use cdpr_proto::msg::ObstacleState;
 use cdpr_proto::params::Params;
 use cdpr_proto::scenario::{ObstacleSpec, PathPoint};
 use cdpr_sim::collision::CollisionKind;
-use cdpr_sim::lead::ObstacleLead;
-use cdpr_sim::oac::{
-    ACTION_DIM, Costs, IDX_OBSTACLE, OacState, RewardStage, STATE_DIM, build_state,
-};
 use cdpr_sim::obstacle::Obstacle;
-use cdpr_sim::over::{Choice, OverChoice, OverConfig};
 use cdpr_sim::world::World;
 use glam::{DVec2, DVec3};
 use rand::{Rng, SeedableRng};
@@ -94,12 +92,12 @@ pub struct EnvConfig {
     /// Reward added at an overstretch failure (Table I's units, negative).
     pub failure_penalty: f64,
     /// The obstacle's position in the observation is where it will be this far ahead at its
-    /// velocity estimated from the observations ([`cdpr_sim::lead`]), s; 0: as measured (the
+    /// velocity estimated from the observations ([`cdpr_oac::lead`]), s; 0: as measured (the
     /// paper's state). Written out only when set, so that a configuration without it reads
     /// and records as before.
     #[serde(skip_serializing_if = "is_zero")]
     pub obstacle_lead_s: f64,
-    /// The choice of passing over ([`cdpr_sim::over`]): where it chooses to pass over the
+    /// The choice of passing over ([`cdpr_oac::over`]): where it chooses to pass over the
     /// episode's obstacle, the target rises to the height of the pass from that decision on;
     /// `None`: the target stays level (every obstacle is gone round unless the controller
     /// chooses otherwise). Written out only when set.
@@ -346,7 +344,7 @@ pub fn start_clearance_m(world: &World) -> f64 {
 }
 
 /// Heights of the low obstacles of [`Env::set_low_static_share`], m: the paper's range up to
-/// the highest the choice of passing over lifts the MP over ([`cdpr_sim::over`], 0.358 m).
+/// the highest the choice of passing over lifts the MP over ([`cdpr_oac::over`], 0.358 m).
 pub const LOW_STATIC_HEIGHT_M: [f64; 2] = [0.20, 0.36];
 
 /// One environment: a simulated CDPR, an obstacle and a target.

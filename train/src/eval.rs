@@ -5,13 +5,14 @@
 //! classical controllers (TTC, APF) act every period, as they were designed to. Both see the
 //! same layouts, noise model, latency and base lag.
 
+use crate::error::TrainError;
 use std::time::Instant;
 
 use cdpr_coordinator::avoidance::{Apf, ApfConfig, AvoidanceController, to_action};
-use cdpr_coordinator::detour::{Detour, DetourConfig};
 use cdpr_coordinator::ttc::{Ttc, TtcConfig};
+use cdpr_oac::{ACTION_DIM, OacState, RewardStage, STATE_DIM};
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::{ACTION_DIM, OacState, RewardStage, STATE_DIM};
+use cdpr_teacher::{Detour, DetourConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::env::{Env, EnvConfig, EpisodeStats, Outcome, episode_seed};
@@ -49,14 +50,17 @@ impl BatchPolicy for cdpr_policy::SacPolicy {
     }
 }
 
-/// The environment configuration a model was trained with (from its metadata), or the
-/// defaults: the episodes `cdpr eval` draws for it.
-pub fn env_config_of(policy: &cdpr_policy::SacPolicy) -> EnvConfig {
-    policy
-        .training_config()
-        .and_then(|j| serde_json::from_str::<crate::trainer::TrainConfig>(j).ok())
-        .map(|c| c.env)
-        .unwrap_or_default()
+/// The environment configuration a model was trained with (from its metadata): the episodes
+/// `cdpr eval` draws for it. A file without a training configuration (not one `cdpr train`
+/// wrote) gets the defaults; one whose configuration does not parse is refused, rather than
+/// evaluated on episodes it was not trained for.
+pub fn env_config_of(policy: &cdpr_policy::SacPolicy) -> Result<EnvConfig, TrainError> {
+    match policy.training_config() {
+        None => Ok(EnvConfig::default()),
+        Some(j) => serde_json::from_str::<crate::config::TrainConfig>(j)
+            .map(|c| c.env)
+            .map_err(TrainError::TrainingConfig),
+    }
 }
 
 /// The learned policy as an evaluation controller.

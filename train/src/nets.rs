@@ -3,12 +3,13 @@
 //! ([`cdpr_policy::Normaliser`]); actions inside the learner are tanh's [-1, 1] (times
 //! [`cdpr_policy::PolicyWeights::action_scale_mps`] on the robot).
 
+use crate::error::TrainError;
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{relu, softmax, softplus};
 use burn::tensor::{Device, Tensor, TensorData};
+use cdpr_oac::{ACTION_DIM, STATE_DIM};
 use cdpr_policy::{ATTENTION_GAIN, Dense, Normaliser, PolicyWeights};
-use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
 use serde::{Deserialize, Serialize};
 
 /// Widths of the networks. The paper gives the feature extractor (128-256-256); the attention
@@ -141,7 +142,11 @@ impl Actor {
     /// Makes the log-std head a constant `log_std` (zero weights): the behaviour cloning trains
     /// the mean alone and leaves this head as initialised, a standard deviation near 1 before
     /// the tanh, which turns an imitated policy's SAC episodes into noise.
-    pub fn set_constant_log_std(&mut self, log_std: f32, device: &Device) -> Result<(), String> {
+    pub fn set_constant_log_std(
+        &mut self,
+        log_std: f32,
+        device: &Device,
+    ) -> Result<(), TrainError> {
         let d = dense(&self.log_std);
         let constant = Dense {
             w: vec![0.0; d.w.len()],
@@ -155,7 +160,7 @@ impl Actor {
     /// with `w`'s, keeping the log-std head: the inverse of [`Actor::to_weights`] (the
     /// normalisation and the action scale are the caller's to check). Nothing changes unless
     /// every layer has this actor's shape and only finite numbers.
-    pub fn load_policy(&mut self, w: &PolicyWeights, device: &Device) -> Result<(), String> {
+    pub fn load_policy(&mut self, w: &PolicyWeights, device: &Device) -> Result<(), TrainError> {
         // Checked whole before the first layer is replaced, so that a bad layer late in `w`
         // cannot leave the actor half loaded.
         w.check()?;
@@ -167,10 +172,10 @@ impl Actor {
         let theirs: Vec<[usize; 2]> = w.layers().map(|d| [d.d_in, d.d_out]).collect();
         // The actor's layers end with the log-std head, which `w` has not.
         if theirs[..] != mine[..mine.len() - 1] {
-            return Err(format!(
-                "the policy's layers are {theirs:?}, this actor's {:?}",
-                &mine[..mine.len() - 1]
-            ));
+            return Err(TrainError::PolicyLayers {
+                theirs,
+                mine: mine[..mine.len() - 1].to_vec(),
+            });
         }
         load_dense(&mut self.attention_1, &w.attention_1, device)?;
         load_dense(&mut self.attention_2, &w.attention_2, device)?;
@@ -287,13 +292,15 @@ pub fn dense(l: &Linear) -> Dense {
 
 /// Puts `d`'s numbers into `l` (same shape), keeping the parameters' identities so that an
 /// optimizer's state still matches.
-pub fn load_dense(l: &mut Linear, d: &Dense, device: &Device) -> Result<(), String> {
+pub fn load_dense(l: &mut Linear, d: &Dense, device: &Device) -> Result<(), TrainError> {
     let [d_in, d_out] = l.weight.val().dims();
     if d.d_in != d_in || d.d_out != d_out {
-        return Err(format!(
-            "layer is {d_in}x{d_out}, checkpoint has {}x{}",
-            d.d_in, d.d_out
-        ));
+        return Err(TrainError::LayerShape {
+            d_in,
+            d_out,
+            found_in: d.d_in,
+            found_out: d.d_out,
+        });
     }
     d.check("checkpoint")?;
     let w = Tensor::<2>::from_data(TensorData::new(d.w.clone(), [d_in, d_out]), device);

@@ -5,8 +5,8 @@
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
+use cdpr_oac::{ACTION_DIM, STATE_DIM};
 use cdpr_policy::Normaliser;
-use cdpr_sim::oac::{ACTION_DIM, STATE_DIM};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;

@@ -1,11 +1,13 @@
-//! The training settings kept beside the models and experiments (`docs/training-runs/*.toml`)
-//! and the teacher settings of `config/detour-*.toml` still parse, so that the commands the
-//! docs give still run.
+//! The settings files that produce the shipped models (`models/recipe/*.toml`) and the teacher
+//! settings of `config/detour-*.toml` parse and validate, so that the commands the docs give
+//! still run; and the older flat layout of training settings loads as the grouped one.
 
 use std::path::Path;
 
-use cdpr_coordinator::detour::DetourConfig;
-use cdpr_train::trainer::TrainConfig;
+use cdpr_teacher::DetourConfig;
+use cdpr_train::TrainConfig;
+use cdpr_train::config::legacy::{FLAT_KEYS, LegacyError};
+use cdpr_train::files::read_config;
 
 fn tomls(dir: &str, prefix: &str) -> Vec<std::path::PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(dir);
@@ -23,14 +25,14 @@ fn tomls(dir: &str, prefix: &str) -> Vec<std::path::PathBuf> {
 }
 
 #[test]
-fn every_kept_training_config_parses() {
-    let files = tomls("docs/training-runs", "");
-    assert!(files.len() >= 10, "{files:?}");
+fn every_recipe_of_the_shipped_models_parses_and_validates() {
+    let files = tomls("models/recipe", "");
+    // 15 phases, 6 fine-tunes of the first soup, 4 members of the committed one.
+    assert_eq!(files.len(), 25, "{files:?}");
     for p in files {
-        let text = std::fs::read_to_string(&p).expect("readable");
-        if let Err(e) = toml::from_str::<TrainConfig>(&text) {
-            panic!("{}: {e}", p.display());
-        }
+        let cfg = read_config(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        cfg.validate()
+            .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     }
 }
 
@@ -44,5 +46,80 @@ fn every_shipped_teacher_config_parses() {
             toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         // Each passes over in one way or the other.
         assert!(c.over || c.over_told, "{}", p.display());
+    }
+}
+
+#[test]
+fn the_flat_layout_loads_as_the_grouped_one() {
+    // imitation_updates = 40 -> imitation.updates; [detour] -> [imitation.detour];
+    // average_from_updates -> averaging.from_updates; seed and [env] stay where they are.
+    let flat = r#"
+        seed = 9
+        max_updates = 77
+        imitation_updates = 40
+        curriculum_start_lateral_m = 2.5
+        average_from_updates = 30
+        output_gain = 1.05
+        [detour]
+        clearance_m = 0.41
+        [env]
+        obstacle_lead_s = 0.5
+    "#;
+    let grouped = r#"
+        seed = 9
+        [schedule]
+        max_updates = 77
+        [imitation]
+        updates = 40
+        [imitation.detour]
+        clearance_m = 0.41
+        [curriculum]
+        start_lateral_m = 2.5
+        [averaging]
+        from_updates = 30
+        [output]
+        output_gain = 1.05
+        [env]
+        obstacle_lead_s = 0.5
+    "#;
+    let a: TrainConfig = toml::from_str(flat).unwrap();
+    let b: TrainConfig = toml::from_str(grouped).unwrap();
+    assert_eq!(a, b);
+    assert_eq!(a.imitation.updates, 40);
+    assert_eq!(a.imitation.detour.clearance_m, 0.41);
+    assert_eq!(a.averaging.from_updates, 30);
+    // What is written is the grouped form, and it reads back the same.
+    let json = serde_json::to_value(&a).unwrap();
+    assert_eq!(json["imitation"]["updates"], 40);
+    assert!(json.get("imitation_updates").is_none());
+    assert_eq!(serde_json::from_value::<TrainConfig>(json).unwrap(), a);
+}
+
+#[test]
+fn every_flat_key_has_a_place_in_its_group() {
+    let defaults = serde_json::to_value(TrainConfig::default()).unwrap();
+    for (key, group, name) in FLAT_KEYS {
+        assert!(
+            defaults[group].get(name).is_some(),
+            "{key} -> {group}.{name} is not a setting"
+        );
+    }
+}
+
+#[test]
+fn a_setting_given_in_both_layouts_or_unknown_is_refused() {
+    let both = "imitation_updates = 40\n[imitation]\nupdates = 50\n";
+    let err = toml::from_str::<TrainConfig>(both).unwrap_err();
+    let expected = LegacyError::Both {
+        key: "imitation_updates",
+        group: "imitation",
+        name: "updates",
+    };
+    assert!(err.to_string().contains(&expected.to_string()), "{err}");
+    let mut v = serde_json::json!({"imitation_updates": 1, "imitation": {"updates": 2}});
+    assert_eq!(cdpr_train::config::legacy::group(&mut v), Err(expected));
+    for unknown in ["no_such_setting = 1\n", "[schedule]\nno_such_setting = 1\n"] {
+        let err = toml::from_str::<TrainConfig>(unknown).unwrap_err();
+        assert!(err.to_string().contains("no_such_setting"), "{err}");
     }
 }

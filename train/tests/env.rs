@@ -1,8 +1,8 @@
 //! The training environment: its episodes are the ones the paper describes, reproducible, and
 //! its ends and rewards follow the documented rules.
 
+use cdpr_oac::RewardStage;
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::RewardStage;
 use cdpr_train::env::{Env, EnvConfig, Outcome, episode_seed, start_clearance_m};
 use glam::DVec2;
 
@@ -45,7 +45,7 @@ fn the_obstacle_stands_between_the_mp_and_the_target() {
         assert!((0.20..=1.00).contains(&l.obstacle.height_m));
         // The segment MP -> target passes within the obstacle's radius plus the formation's
         // half width: moving straight there collides.
-        let d = cdpr_sim::geometry::point_segment_distance_2d(o, mp, target);
+        let d = cdpr_oac::geometry::point_segment_distance_2d(o, mp, target);
         assert!(d <= cfg.lateral_offset_m + 1e-9, "episode {k}: {d}");
         assert!(d < r + 0.3);
         // The obstacle is ahead, and the target is behind it.
@@ -127,7 +127,7 @@ fn moving_every_base_towards_the_target_moves_the_mp_there() {
 
 #[test]
 fn the_detour_distance_goes_around_the_disk() {
-    use cdpr_train::trainer::geodesic_around_disk as g;
+    use cdpr_oac::geometry::geodesic_around_disk as g;
     let c = DVec2::ZERO;
     // Clear line: straight.
     assert!((g(DVec2::new(-2.0, 2.0), DVec2::new(2.0, 2.0), c, 1.0) - 4.0).abs() < 1e-12);
@@ -150,7 +150,7 @@ fn the_detour_distance_goes_around_the_disk() {
 
 #[test]
 fn the_detour_distance_is_finite_everywhere() {
-    use cdpr_train::trainer::geodesic_around_disk as g;
+    use cdpr_oac::geometry::geodesic_around_disk as g;
     let t = DVec2::new(1.0, 0.0);
     for k in 0..400 {
         let p = DVec2::new(-1.0 + 0.005 * k as f64, 0.001 * (k % 7) as f64);
@@ -253,7 +253,7 @@ fn the_lead_is_recorded_only_where_it_is_set() {
 
 #[test]
 fn the_choice_of_passing_over_raises_the_target_over_low_obstacles_that_stand_still_only() {
-    use cdpr_sim::over::OverConfig;
+    use cdpr_oac::over::OverConfig;
     let over_cfg = EnvConfig {
         over: Some(OverConfig::default()),
         ..EnvConfig::default()

@@ -1,7 +1,7 @@
 //! The exported ONNX file, run by tract, gives the training network's deterministic action.
 
+use cdpr_oac::STATE_DIM;
 use cdpr_policy::{SacPolicy, onnx};
-use cdpr_sim::oac::STATE_DIM;
 use cdpr_train::sac::{Sac, SacConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -36,7 +36,7 @@ fn tract_runs_the_export_like_the_training_network() {
             r: -(k as f32 % 7.0),
             s2: *s,
             done: 0.0,
-            teacher: [0.0; cdpr_sim::oac::ACTION_DIM],
+            teacher: [0.0; cdpr_oac::ACTION_DIM],
             teacher_w: 0.0,
         });
     }

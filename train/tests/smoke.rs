@@ -4,41 +4,49 @@
 
 use cdpr_policy::Dense;
 use cdpr_proto::params::Params;
+use cdpr_train::averaging::WeightAverage;
 use cdpr_train::deploy::DeployConfig;
 use cdpr_train::priority::PriorityConfig;
+use cdpr_train::record::Checkpoint;
 use cdpr_train::sac::SacConfig;
-use cdpr_train::trainer::{Checkpoint, TrainConfig, Trainer, WeightAverage};
+use cdpr_train::{TrainConfig, TrainError, Trainer};
+
+/// `base` with `edit` applied: the settings of one test.
+fn with(base: TrainConfig, edit: impl FnOnce(&mut TrainConfig)) -> TrainConfig {
+    let mut c = base;
+    edit(&mut c);
+    c
+}
 
 fn tiny(stages: u8) -> TrainConfig {
-    TrainConfig {
-        stages,
-        envs: 4,
-        warmup_transitions: 256,
-        updates_per_step: 1,
-        max_updates: 60,
-        stage1_max_updates: 30,
-        eval_every_updates: 40,
-        eval_episodes: 3,
-        checkpoint_every_updates: 25,
-        progress_every_s: 0.0,
+    with(TrainConfig::default(), |c| {
+        c.stages = stages;
+        c.schedule.envs = 4;
+        c.schedule.warmup_transitions = 256;
+        c.schedule.updates_per_step = 1;
+        c.schedule.max_updates = 60;
+        c.schedule.stage1_max_updates = 30;
+        c.schedule.eval_every_updates = 40;
+        c.schedule.eval_episodes = 3;
+        c.schedule.checkpoint_every_updates = 25;
+        c.schedule.progress_every_s = 0.0;
         // 20 imitation updates, then 40 SAC updates (stage 1 until SAC update 30).
-        imitation_updates: 20,
-        imitation_updates_per_step: 1,
-        sac: SacConfig {
+        c.imitation.updates = 20;
+        c.imitation.updates_per_step = 1;
+        c.sac = SacConfig {
             batch: 32,
             replay_capacity: 10_000,
             ..SacConfig::default()
-        },
+        };
         // One rollout inside the coordinator during the imitation, on a short path.
-        deploy: DeployConfig {
+        c.deploy = DeployConfig {
             every_updates: 15,
             min_states: 1,
             path_m: 0.9,
             obstacle_along_m: [0.5, 0.6],
             ..DeployConfig::default()
-        },
-        ..TrainConfig::default()
-    }
+        };
+    })
 }
 
 #[test]
@@ -84,7 +92,7 @@ fn a_short_two_stage_run_imitates_trains_switches_and_resumes() {
     assert_eq!(ck.stage, 2);
     let json = serde_json::to_string(&ck).unwrap();
     let mut ck: Checkpoint = serde_json::from_str(&json).unwrap();
-    ck.config.max_updates = 80;
+    ck.config.schedule.max_updates = 80;
     let mut r = Trainer::resume(&ck, Params::default()).unwrap();
     // The resumed policy is the saved one.
     assert!(r.weights() == t.weights(), "the resumed policy differs");
@@ -97,17 +105,16 @@ fn a_short_two_stage_run_imitates_trains_switches_and_resumes() {
 /// `updates` imitation updates and no more, evaluated every `eval_every`, exporting the last
 /// policy, without rollouts inside the coordinator.
 fn imitation_alone(updates: u64, eval_every: u64) -> TrainConfig {
-    TrainConfig {
-        max_updates: updates,
-        imitation_updates: updates,
-        eval_every_updates: eval_every,
-        export_last: true,
-        deploy: DeployConfig {
+    with(tiny(2), |c| {
+        c.schedule.max_updates = updates;
+        c.imitation.updates = updates;
+        c.schedule.eval_every_updates = eval_every;
+        c.schedule.export_last = true;
+        c.deploy = DeployConfig {
             every_updates: 0,
             ..DeployConfig::default()
-        },
-        ..tiny(2)
-    }
+        };
+    })
 }
 
 #[test]
@@ -137,8 +144,8 @@ fn with_export_last_the_run_exports_and_records_its_last_policy() {
 #[test]
 fn the_same_seed_trains_the_same_network() {
     let mut cfg = tiny(1);
-    cfg.max_updates = 10;
-    cfg.eval_every_updates = 1000;
+    cfg.schedule.max_updates = 10;
+    cfg.schedule.eval_every_updates = 1000;
     let mut a = Trainer::new(cfg.clone(), Params::default());
     let mut b = Trainer::new(cfg, Params::default());
     a.run(|_| {}, |_, _| {});
@@ -167,30 +174,31 @@ fn assert_seeded_and_effective(with: impl Fn(bool) -> TrainConfig, what: &str) {
 
 /// Ten updates, no evaluation.
 fn ten_updates() -> TrainConfig {
-    TrainConfig {
-        max_updates: 10,
-        eval_every_updates: 1000,
-        ..tiny(1)
-    }
+    with(tiny(1), |c| {
+        c.schedule.max_updates = 10;
+        c.schedule.eval_every_updates = 1000;
+    })
 }
 
 #[test]
 fn noise_on_the_teachers_velocities_is_seeded_and_changes_the_run() {
-    let with = |on: bool| TrainConfig {
-        teacher_noise_mps: if on { 0.04 } else { 0.0 },
-        ..ten_updates()
+    let with = |on: bool| {
+        with(ten_updates(), |c| {
+            c.imitation.teacher_noise_mps = if on { 0.04 } else { 0.0 };
+        })
     };
     assert_seeded_and_effective(with, "the noise");
 }
 
 #[test]
 fn prioritised_imitation_is_seeded_and_changes_the_run() {
-    let with = |on: bool| TrainConfig {
-        bc_priority: PriorityConfig {
-            alpha: if on { 0.6 } else { 0.0 },
-            ..PriorityConfig::default()
-        },
-        ..ten_updates()
+    let with = |on: bool| {
+        with(ten_updates(), |c| {
+            c.imitation.bc_priority = PriorityConfig {
+                alpha: if on { 0.6 } else { 0.0 },
+                ..PriorityConfig::default()
+            };
+        })
     };
     assert_seeded_and_effective(with, "the priorities");
 }
@@ -198,29 +206,28 @@ fn prioritised_imitation_is_seeded_and_changes_the_run() {
 #[test]
 fn noise_on_the_policys_velocities_is_seeded_and_changes_the_run() {
     // Episodes of 1 s, the policy driving every one after the first (teacher_share 0).
-    let mut cfg = TrainConfig {
-        max_updates: 40,
-        imitation_updates: 40,
-        eval_every_updates: 1000,
-        teacher_share: 0.0,
-        teacher_share_final: 0.0,
-        ..tiny(1)
-    };
+    let mut cfg = with(tiny(1), |c| {
+        c.schedule.max_updates = 40;
+        c.imitation.updates = 40;
+        c.schedule.eval_every_updates = 1000;
+        c.imitation.teacher_share = 0.0;
+        c.imitation.teacher_share_final = 0.0;
+    });
     cfg.env.max_episode_s = 1.0;
     let run = |cfg: &TrainConfig, noise: f64| {
-        weights_after(TrainConfig {
-            policy_noise_mps: noise,
-            ..cfg.clone()
-        })
+        weights_after(with(cfg.clone(), |c| {
+            c.imitation.policy_noise_mps = noise;
+        }))
     };
-    let with = |on: bool| TrainConfig {
-        policy_noise_mps: if on { 0.04 } else { 0.0 },
-        ..cfg.clone()
+    let with = |on: bool| {
+        with(cfg.clone(), |c| {
+            c.imitation.policy_noise_mps = if on { 0.04 } else { 0.0 };
+        })
     };
     assert_seeded_and_effective(with, "the noise");
     // The teacher drives every episode: the policy's noise has nothing to act on.
-    cfg.teacher_share = 1.0;
-    cfg.teacher_share_final = 1.0;
+    cfg.imitation.teacher_share = 1.0;
+    cfg.imitation.teacher_share_final = 1.0;
     assert!(
         run(&cfg, 0.04) == run(&cfg, 0.0),
         "the policy's noise reached the teacher's episodes"
@@ -230,86 +237,94 @@ fn noise_on_the_policys_velocities_is_seeded_and_changes_the_run() {
 #[test]
 fn a_resumed_phase_takes_the_teacher_and_imitation_settings() {
     let mut trained = tiny(2);
-    let next = TrainConfig {
-        seed: trained.seed + 1,
-        envs: trained.envs + 1,
-        imitation_updates: 99,
-        imitation_lr: 1e-5,
-        over_label_weight: 4.0,
-        start_label_weight: 2.0,
-        start_label_decisions: 7,
-        export_last: true,
-        policy_noise_mps: 0.02,
-        critic_warmup_updates: 11,
-        sac_actor_lr: 2e-5,
-        sac_start_log_std: Some(-2.5),
-        failure_replays: 3,
-        average_from_updates: 50,
-        average_every_updates: 7,
-        teacher_noise_mps: 0.04,
-        action_scale_factor: 1.25,
-        bc_clamped: true,
-        bc_priority: PriorityConfig {
+    let next = with(trained.clone(), |c| {
+        c.seed = trained.seed + 1;
+        c.schedule.envs = trained.schedule.envs + 1;
+        c.imitation.updates = 99;
+        c.imitation.lr = 1e-5;
+        c.imitation.over_label_weight = 4.0;
+        c.imitation.start_label_weight = 2.0;
+        c.imitation.start_label_decisions = 7;
+        c.schedule.export_last = true;
+        c.imitation.policy_noise_mps = 0.02;
+        c.finetune.critic_warmup_updates = 11;
+        c.finetune.actor_lr = 2e-5;
+        c.finetune.start_log_std = Some(-2.5);
+        c.imitation.failure_replays = 3;
+        c.averaging.from_updates = 50;
+        c.averaging.every_updates = 7;
+        c.imitation.teacher_noise_mps = 0.04;
+        c.output.action_scale_factor = 1.25;
+        c.imitation.bc_clamped = true;
+        c.imitation.bc_priority = PriorityConfig {
             alpha: 0.6,
             beta: 0.4,
             eps: 1e-3,
-        },
-        bc_weight: 3.0,
-        ..trained.clone()
-    };
+        };
+        c.imitation.bc_weight = 3.0;
+    });
     assert!(!trained.take_phase(&next), "the same teacher");
     assert_eq!(
         (
-            trained.imitation_updates,
-            trained.imitation_lr,
-            trained.bc_weight
+            trained.imitation.updates,
+            trained.imitation.lr,
+            trained.imitation.bc_weight
         ),
         (99, 1e-5, 3.0)
     );
     assert_eq!(
         (
-            trained.over_label_weight,
-            trained.teacher_noise_mps,
-            trained.policy_noise_mps
+            trained.imitation.over_label_weight,
+            trained.imitation.teacher_noise_mps,
+            trained.imitation.policy_noise_mps
         ),
         (4.0, 0.04, 0.02)
     );
     assert_eq!(
-        (trained.start_label_weight, trained.start_label_decisions),
+        (
+            trained.imitation.start_label_weight,
+            trained.imitation.start_label_decisions
+        ),
         (2.0, 7)
     );
-    assert!(trained.export_last);
+    assert!(trained.schedule.export_last);
     assert_eq!(
         (
-            trained.failure_replays,
-            trained.average_from_updates,
-            trained.average_every_updates
+            trained.imitation.failure_replays,
+            trained.averaging.from_updates,
+            trained.averaging.every_updates
         ),
         (3, 50, 7)
     );
     assert_eq!(
         (
-            trained.critic_warmup_updates,
-            trained.sac_actor_lr,
-            trained.sac_start_log_std
+            trained.finetune.critic_warmup_updates,
+            trained.finetune.actor_lr,
+            trained.finetune.start_log_std
         ),
         (11, 2e-5, Some(-2.5))
     );
     assert_eq!(
-        (trained.action_scale_factor, trained.bc_clamped),
+        (
+            trained.output.action_scale_factor,
+            trained.imitation.bc_clamped
+        ),
         (1.25, true)
     );
-    assert_eq!(trained.bc_priority, next.bc_priority);
+    assert_eq!(trained.imitation.bc_priority, next.imitation.bc_priority);
     let mut gained = next.clone();
-    gained.output_gain = 1.05;
+    gained.output.output_gain = 1.05;
     assert!(trained.take_phase(&gained), "another output gain");
-    assert_eq!(trained.output_gain, 1.05);
+    assert_eq!(trained.output.output_gain, 1.05);
     // What was trained with stays.
-    assert_eq!((trained.seed, trained.envs), (tiny(2).seed, tiny(2).envs));
+    assert_eq!(
+        (trained.seed, trained.schedule.envs),
+        (tiny(2).seed, tiny(2).schedule.envs)
+    );
     let mut other = next.clone();
-    other.detour.over = !other.detour.over;
+    other.imitation.detour.over = !other.imitation.detour.over;
     assert!(trained.take_phase(&other), "another teacher");
-    assert_eq!(trained.detour, other.detour);
+    assert_eq!(trained.imitation.detour, other.imitation.detour);
     let mut led = other.clone();
     led.env.obstacle_lead_s = 0.5;
     led.env.obstacle_height_m = [0.5, 0.6];
@@ -329,60 +344,53 @@ fn refused(cfg: TrainConfig, field: &str) -> cdpr_proto::ConfigError {
 #[test]
 fn a_negative_label_weight_or_teacher_noise_is_refused() {
     assert!(tiny(2).validate().is_ok());
-    let weight = TrainConfig {
-        over_label_weight: -1.0,
-        ..tiny(2)
-    };
-    refused(weight, "over_label_weight");
-    let start = TrainConfig {
-        start_label_weight: 0.0,
-        ..tiny(2)
-    };
-    refused(start, "start_label_weight");
-    let noise = TrainConfig {
-        teacher_noise_mps: f64::NAN,
-        ..tiny(2)
-    };
-    refused(noise, "teacher_noise_mps");
-    let noise = TrainConfig {
-        policy_noise_mps: -0.01,
-        ..tiny(2)
-    };
-    refused(noise, "policy_noise_mps");
-    let average = TrainConfig {
-        average_from_updates: 10,
-        ..tiny(2)
-    };
-    let err = refused(average, "average_from_updates");
+    let weight = with(tiny(2), |c| {
+        c.imitation.over_label_weight = -1.0;
+    });
+    refused(weight, "imitation.over_label_weight");
+    let start = with(tiny(2), |c| {
+        c.imitation.start_label_weight = 0.0;
+    });
+    refused(start, "imitation.start_label_weight");
+    let noise = with(tiny(2), |c| {
+        c.imitation.teacher_noise_mps = f64::NAN;
+    });
+    refused(noise, "imitation.teacher_noise_mps");
+    let noise = with(tiny(2), |c| {
+        c.imitation.policy_noise_mps = -0.01;
+    });
+    refused(noise, "imitation.policy_noise_mps");
+    let average = with(tiny(2), |c| {
+        c.averaging.from_updates = 10;
+    });
+    let err = refused(average, "averaging.from_updates");
     assert!(err.to_string().contains("export_last"), "{err}");
-    let every = TrainConfig {
-        average_from_updates: 10,
-        average_every_updates: 0,
-        export_last: true,
-        ..tiny(2)
-    };
-    refused(every, "average_every_updates");
+    let every = with(tiny(2), |c| {
+        c.averaging.from_updates = 10;
+        c.averaging.every_updates = 0;
+        c.schedule.export_last = true;
+    });
+    refused(every, "averaging.every_updates");
     for factor in [0.9, 2.5, f64::NAN] {
-        let scale = TrainConfig {
-            action_scale_factor: factor,
-            ..tiny(2)
-        };
-        refused(scale, "action_scale_factor");
+        let scale = with(tiny(2), |c| {
+            c.output.action_scale_factor = factor;
+        });
+        refused(scale, "output.action_scale_factor");
     }
-    let priority = |alpha: f64, beta: f64, eps: f64| TrainConfig {
-        bc_priority: PriorityConfig { alpha, beta, eps },
-        ..tiny(2)
+    let priority = |alpha: f64, beta: f64, eps: f64| {
+        with(tiny(2), |c| {
+            c.imitation.bc_priority = PriorityConfig { alpha, beta, eps };
+        })
     };
-    refused(priority(-0.5, 0.0, 1e-4), "bc_priority.alpha");
-    refused(priority(f64::NAN, 0.0, 1e-4), "bc_priority.alpha");
-    refused(priority(0.6, 1.5, 1e-4), "bc_priority.beta");
-    refused(priority(0.6, 0.4, 0.0), "bc_priority.eps");
+    refused(priority(-0.5, 0.0, 1e-4), "imitation.bc_priority.alpha");
+    refused(priority(f64::NAN, 0.0, 1e-4), "imitation.bc_priority.alpha");
+    refused(priority(0.6, 1.5, 1e-4), "imitation.bc_priority.beta");
+    refused(priority(0.6, 0.4, 0.0), "imitation.bc_priority.eps");
     for gain in [0.5, 1.5, f64::NAN] {
-        let g = TrainConfig {
-            output_gain: gain,
-            ..tiny(2)
-        };
-        refused(g, "output_gain");
+        let g = with(tiny(2), |c| {
+            c.output.output_gain = gain;
+        });
+        refused(g, "output.output_gain");
     }
     assert!(priority(0.6, 0.4, 1e-4).validate().is_ok());
 }
@@ -391,10 +399,9 @@ fn a_negative_label_weight_or_teacher_noise_is_refused() {
 fn a_wider_tanh_range_scales_the_exported_policy_and_its_commands_stay_clamped() {
     let v_max = Params::default().robot.v_max_mps;
     let fresh = |factor: f64| {
-        let cfg = TrainConfig {
-            action_scale_factor: factor,
-            ..tiny(1)
-        };
+        let cfg = with(tiny(1), |c| {
+            c.output.action_scale_factor = factor;
+        });
         Trainer::new(cfg, Params::default()).weights()
     };
     let (plain, wide) = (fresh(1.0), fresh(1.5));
@@ -402,7 +409,7 @@ fn a_wider_tanh_range_scales_the_exported_policy_and_its_commands_stay_clamped()
     assert_eq!(wide.action_scale_mps, (1.5 * v_max) as f32);
     // One seed, one initial network (the scale only multiplies its tanh): the outputs are 1.5
     // times the plain ones, and what reaches a base is still clamped to the limit.
-    let state = [0.3f32; cdpr_sim::oac::STATE_DIM];
+    let state = [0.3f32; cdpr_oac::STATE_DIM];
     let (a, b) = (plain.forward(&state), wide.forward(&state));
     for (x, y) in a.iter().zip(&b) {
         assert!((1.5 * x - y).abs() < 1e-5, "{x} {y}");
@@ -417,17 +424,16 @@ fn the_output_gain_scales_the_deployed_policy_and_not_its_training() {
     // Imitation alone, no rollouts inside the coordinator (they would drive the deployed
     // policy): the network trains the same with and without the gain.
     let run = |gain: f64| {
-        let cfg = TrainConfig {
-            output_gain: gain,
-            ..imitation_alone(30, 1000)
-        };
+        let cfg = with(imitation_alone(30, 1000), |c| {
+            c.output.output_gain = gain;
+        });
         let mut t = Trainer::new(cfg, Params::default());
         let summary = t.run(|_| {}, |_, _| {});
         (t.weights(), summary)
     };
     let ((plain, plain_run), (gained, gained_run)) = (run(1.0), run(1.1));
     assert!((gained.action_scale_mps - 1.1 * plain.action_scale_mps).abs() < 1e-6);
-    let state = [0.3f32; cdpr_sim::oac::STATE_DIM];
+    let state = [0.3f32; cdpr_oac::STATE_DIM];
     let (a, b) = (plain.forward(&state), gained.forward(&state));
     for (x, y) in a.iter().zip(&b) {
         assert!((1.1 * x - y).abs() < 1e-5, "{x} {y}");
@@ -446,10 +452,9 @@ fn a_phase_that_only_changes_the_gain_evaluates_and_exports_the_gained_policy() 
     let mut ck = last.expect("a checkpoint");
     assert_eq!(ck.evals.last().map(|e| e.updates), Some(20));
     // No more updates, another gain: a new phase.
-    assert!(ck.config.take_phase(&TrainConfig {
-        output_gain: 1.05,
-        ..cfg
-    }));
+    assert!(ck.config.take_phase(&with(cfg, |c| {
+        c.output.output_gain = 1.05;
+    })));
     let mut r = Trainer::resume(&ck, Params::default()).unwrap();
     let mut exported = Vec::new();
     let mut lines = Vec::new();
@@ -496,20 +501,19 @@ fn the_weight_average_is_the_mean_of_its_samples_and_refuses_another_shape() {
 /// The imitation alone, 30 updates one per step, a checkpoint every 5, averaging from 10
 /// every 5: samples at 10, 15, 20, 25 and 30.
 fn averaging() -> TrainConfig {
-    TrainConfig {
-        max_updates: 30,
-        imitation_updates: 30,
-        eval_every_updates: 1000,
-        checkpoint_every_updates: 5,
-        export_last: true,
-        average_from_updates: 10,
-        average_every_updates: 5,
-        deploy: DeployConfig {
+    with(tiny(2), |c| {
+        c.schedule.max_updates = 30;
+        c.imitation.updates = 30;
+        c.schedule.eval_every_updates = 1000;
+        c.schedule.checkpoint_every_updates = 5;
+        c.schedule.export_last = true;
+        c.averaging.from_updates = 10;
+        c.averaging.every_updates = 5;
+        c.deploy = DeployConfig {
             every_updates: 0,
             ..DeployConfig::default()
-        },
-        ..tiny(2)
-    }
+        };
+    })
 }
 
 #[test]
@@ -591,7 +595,7 @@ fn a_resumed_run_goes_on_with_its_average() {
 
     // A phase with averaging off drops it: the run ends with its last policy.
     let mut off = ck.clone();
-    off.config.average_from_updates = 0;
+    off.config.averaging.from_updates = 0;
     let mut r = Trainer::resume(&off, Params::default()).unwrap();
     assert_eq!(r.average(), None);
     let mut lines = Vec::new();
@@ -602,7 +606,7 @@ fn a_resumed_run_goes_on_with_its_average() {
     let mut bad = ck.clone();
     bad.average.as_mut().unwrap().layers.pop();
     let err = Trainer::resume(&bad, Params::default()).err().unwrap();
-    assert!(err.contains("average"), "{err}");
+    assert!(matches!(err, TrainError::AverageShape), "{err}");
 }
 
 #[test]
@@ -616,8 +620,8 @@ fn a_checkpoint_of_another_architecture_is_refused() {
 #[test]
 fn the_curriculum_narrows_to_the_evaluated_distribution() {
     let mut cfg = tiny(1);
-    cfg.curriculum_updates = 40;
-    cfg.curriculum_start_lateral_m = 2.0;
+    cfg.curriculum.updates = 40;
+    cfg.curriculum.start_lateral_m = 2.0;
     let mut t = Trainer::new(cfg.clone(), Params::default());
     assert!((t.curriculum_lateral_m() - 2.0).abs() < 1e-12);
     t.run(|_| {}, |_, _| {});
@@ -628,7 +632,7 @@ fn the_curriculum_narrows_to_the_evaluated_distribution() {
 #[test]
 fn without_a_teacher_the_run_is_plain_sac() {
     let mut cfg = tiny(2);
-    cfg.teacher = false;
+    cfg.imitation.teacher = false;
     let mut t = Trainer::new(cfg, Params::default());
     let mut lines = Vec::new();
     let summary = t.run(|l| lines.push(l.to_string()), |_, _| {});
@@ -652,19 +656,18 @@ fn failed_episodes_of_the_policy_are_stored_again_and_the_teachers_are_not() {
     // Episodes of 1 s (10 decisions) all time out. After the warm-up the policy drives every
     // episode (teacher_share 0), or the teacher does (teacher_share 1).
     let run = |failure_replays: usize, teacher_share: f64| {
-        let mut cfg = TrainConfig {
-            max_updates: 40,
-            imitation_updates: 40,
-            eval_every_updates: 1000,
-            failure_replays,
-            teacher_share,
-            teacher_share_final: teacher_share,
-            deploy: DeployConfig {
+        let mut cfg = with(tiny(2), |c| {
+            c.schedule.max_updates = 40;
+            c.imitation.updates = 40;
+            c.schedule.eval_every_updates = 1000;
+            c.imitation.failure_replays = failure_replays;
+            c.imitation.teacher_share = teacher_share;
+            c.imitation.teacher_share_final = teacher_share;
+            c.deploy = DeployConfig {
                 every_updates: 0,
                 ..DeployConfig::default()
-            },
-            ..tiny(2)
-        };
+            };
+        });
         cfg.env.max_episode_s = 1.0;
         let mut t = Trainer::new(cfg, Params::default());
         let summary = t.run(|_| {}, |_, _| {});
@@ -694,43 +697,39 @@ fn failed_episodes_of_the_policy_are_stored_again_and_the_teachers_are_not() {
 #[test]
 fn the_critic_warm_up_holds_the_policy_and_its_log_std_starts_as_set() {
     // 20 imitation updates, then 40 SAC updates (stage 2 from the start).
-    let cfg = TrainConfig {
-        stages: 1,
-        max_updates: 60,
-        imitation_updates: 20,
-        eval_every_updates: 1000,
-        deploy: DeployConfig {
+    let cfg = with(tiny(1), |c| {
+        c.stages = 1;
+        c.schedule.max_updates = 60;
+        c.imitation.updates = 20;
+        c.schedule.eval_every_updates = 1000;
+        c.deploy = DeployConfig {
             every_updates: 0,
             ..DeployConfig::default()
-        },
-        ..tiny(1)
-    };
+        };
+    });
     let run = |cfg: TrainConfig| {
         let mut t = Trainer::new(cfg, Params::default());
         let mut last = None;
         t.run(|_| {}, |ck, _| last = Some(ck.clone()));
         (t.weights(), last.unwrap())
     };
-    let (imitated, _) = run(TrainConfig {
-        max_updates: 20,
-        ..cfg.clone()
-    });
-    let (held, ck) = run(TrainConfig {
-        critic_warmup_updates: 40,
-        sac_start_log_std: Some(-3.0),
-        ..cfg.clone()
-    });
+    let (imitated, _) = run(with(cfg.clone(), |c| {
+        c.schedule.max_updates = 20;
+    }));
+    let (held, ck) = run(with(cfg.clone(), |c| {
+        c.finetune.critic_warmup_updates = 40;
+        c.finetune.start_log_std = Some(-3.0);
+    }));
     assert!(held == imitated, "the warm-up moved the policy");
     assert_eq!(ck.updates, 40, "the critics were updated");
     let log_std = ck.actor.last().unwrap();
     assert!(log_std.w.iter().all(|w| *w == 0.0), "a constant head");
     assert!(log_std.b.iter().all(|b| *b == -3.0), "{:?}", log_std.b);
-    let (trained, ck) = run(TrainConfig {
-        critic_warmup_updates: 10,
-        sac_start_log_std: Some(-3.0),
-        sac_actor_lr: 1e-5,
-        ..cfg
-    });
+    let (trained, ck) = run(with(cfg, |c| {
+        c.finetune.critic_warmup_updates = 10;
+        c.finetune.start_log_std = Some(-3.0);
+        c.finetune.actor_lr = 1e-5;
+    }));
     assert!(
         trained != imitated,
         "after the warm-up SAC trains the policy"
@@ -739,11 +738,10 @@ fn the_critic_warm_up_holds_the_policy_and_its_log_std_starts_as_set() {
         ck.actor.last().unwrap().b.iter().any(|b| *b != -3.0),
         "the log-std head trains after the warm-up"
     );
-    let bad = TrainConfig {
-        sac_start_log_std: Some(5.0),
-        ..tiny(1)
-    };
-    refused(bad, "sac_start_log_std");
+    let bad = with(tiny(1), |c| {
+        c.finetune.start_log_std = Some(5.0);
+    });
+    refused(bad, "finetune.start_log_std");
 }
 
 #[test]
@@ -783,11 +781,11 @@ fn a_run_goes_on_from_a_given_policy_and_refuses_one_it_cannot_take() {
     let mut gained = given.clone();
     gained.action_scale_mps *= 1.1;
     let e = t.set_policy(&gained).unwrap_err();
-    assert!(e.contains("action scale"), "{e}");
+    assert!(matches!(e, TrainError::ActionScale { .. }), "{e}");
     let mut renormalised = given.clone();
     renormalised.normaliser.offset[0] = 0.5;
     let e = t.set_policy(&renormalised).unwrap_err();
-    assert!(e.contains("normalisation"), "{e}");
+    assert!(matches!(e, TrainError::Normalisation), "{e}");
     let mut narrower = given.clone();
     let last = narrower.features.len() - 1;
     narrower.features[last] = Dense {
@@ -803,6 +801,6 @@ fn a_run_goes_on_from_a_given_policy_and_refuses_one_it_cannot_take() {
         b: vec![0.0; 8],
     };
     let e = t.set_policy(&narrower).unwrap_err();
-    assert!(e.contains("layers"), "{e}");
+    assert!(matches!(e, TrainError::PolicyLayers { .. }), "{e}");
     assert!(t.weights() == before, "a refused policy changes nothing");
 }

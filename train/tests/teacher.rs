@@ -2,13 +2,20 @@
 //! training episodes, and the behaviour-cloning step moves the policy towards its labels.
 
 use cdpr_coordinator::avoidance::to_action;
-use cdpr_coordinator::detour::{Detour, DetourConfig};
+use cdpr_oac::{ACTION_DIM, OacState, RewardStage};
 use cdpr_proto::params::Params;
-use cdpr_sim::oac::{ACTION_DIM, OacState, RewardStage};
+use cdpr_teacher::{Detour, DetourConfig};
 use cdpr_train::env::{Env, EnvConfig};
 use cdpr_train::eval::{detour_controller, evaluate};
 use cdpr_train::sac::{Replay, Sac, SacConfig, Transition};
-use cdpr_train::trainer::{TrainConfig, Trainer};
+use cdpr_train::{TrainConfig, Trainer};
+
+/// `base` with `edit` applied: the settings of one test.
+fn with(base: TrainConfig, edit: impl FnOnce(&mut TrainConfig)) -> TrainConfig {
+    let mut c = base;
+    edit(&mut c);
+    c
+}
 
 #[test]
 fn the_teacher_solves_the_training_episodes() {
@@ -55,18 +62,17 @@ fn weighted_trainer(start: (f64, u32)) -> (Trainer, Detour) {
         ..DetourConfig::default()
     };
     let trainer = Trainer::new(
-        TrainConfig {
-            envs: 1,
-            over_label_weight: 4.0,
-            start_label_weight: start.0,
-            start_label_decisions: start.1,
-            detour: over.clone(),
-            sac: SacConfig {
+        with(TrainConfig::default(), |c| {
+            c.schedule.envs = 1;
+            c.imitation.over_label_weight = 4.0;
+            c.imitation.start_label_weight = start.0;
+            c.imitation.start_label_decisions = start.1;
+            c.imitation.detour = over.clone();
+            c.sac = SacConfig {
                 replay_capacity: 1000,
                 ..SacConfig::default()
-            },
-            ..TrainConfig::default()
-        },
+            };
+        }),
         params.clone(),
     );
     (trainer, Detour::new(over, &params.robot))

@@ -1,0 +1,387 @@
+//! `cdpr-base-agent`: one per robot, onboard. Receives its command and the shared state over
+//! Zenoh, runs [`cdpr_base_agent::AgentCore`], drives its motors (the simulator over Zenoh, or a
+//! dry run), publishes its status, and stops safely on its own.
+//!
+//! The node is in the library (feature `node`) so that `cdpr` can run it inside itself
+//! ([`main_from`]); the binary `cdpr-base-agent` is that function alone.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crate::hardware::{DryRun, Motors};
+use crate::{AgentConfig, AgentCore};
+use anyhow::{Context, Result, bail};
+use cdpr_net::NetConfig;
+use cdpr_proto::keys::Role;
+use cdpr_proto::msg::{AgentMode, AppliedVelocity, Message, SCHEMA_VERSION, StateStamp};
+use clap::{Parser, ValueEnum};
+use glam::DVec2;
+use serde::Deserialize;
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum MotorsKind {
+    /// The simulator's base, over Zenoh.
+    Sim,
+    /// Log only.
+    DryRun,
+}
+
+#[derive(Parser)]
+#[command(
+    name = "cdpr-base-agent",
+    version,
+    about = "Onboard agent of one mobile base"
+)]
+struct Cli {
+    /// Base id, 1..=4 (or `id` in the configuration file).
+    #[arg(long)]
+    id: Option<u8>,
+    /// Robot configuration file (TOML: [net] and [agent] tables); flags override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[command(flatten)]
+    net: cdpr_net::NetArgs,
+    /// Motors.
+    #[arg(long, value_enum, default_value = "sim")]
+    motors: MotorsKind,
+    /// Clock: the wall clock, or the simulator's time from the state (lockstep).
+    #[arg(long, value_enum, default_value_t = cdpr_net::Clock::Realtime)]
+    clock: cdpr_net::Clock,
+    /// Control period, s.
+    #[arg(long, default_value_t = 0.02)]
+    period_s: f64,
+}
+
+/// The robot configuration file.
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RobotFile {
+    id: Option<u8>,
+    net: NetConfig,
+    agent: AgentConfig,
+}
+
+struct SimMotors {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    base_id: u8,
+}
+
+impl SimMotors {
+    fn send(&self, v: DVec2, state_seq: u64, cmd: (u64, u64), compute_us: f64) -> Result<()> {
+        let msg = AppliedVelocity {
+            schema: SCHEMA_VERSION,
+            base_id: self.base_id,
+            state_seq,
+            cmd_seq: cmd.0,
+            cmd_state_seq: cmd.1,
+            v_mps: v,
+            compute_us,
+            t_apply_s: cdpr_net::now_s(),
+        };
+        Ok(cdpr_net::put_now(&self.publisher, &msg)?)
+    }
+}
+
+/// Lockstep: how long an agent waits for the command answering a state while every peer is
+/// alive (a coordinator that is alive but answers nothing for this long counts as hung).
+const LOCKSTEP_HUNG: Duration = Duration::from_secs(3);
+
+/// The agent's event handling around [`AgentCore`]: commands (and in lockstep, states) arrive in
+/// Zenoh callbacks, the watchdog, peers and signals in the main loop; both lock this.
+struct Agent {
+    id: u8,
+    core: AgentCore,
+    sim_motors: Option<SimMotors>,
+    dry: DryRun,
+    status_pub: zenoh::pubsub::Publisher<'static>,
+    lockstep: bool,
+    period_s: f64,
+    /// Lockstep: the state this agent still has to answer, and when it arrived.
+    pending: Option<(u64, f64, Instant)>,
+    last_state: (u64, f64),
+    ticks: u64,
+    last_tick: Instant,
+    /// Every peer's token has been seen at least once.
+    seen_every_peer: bool,
+    /// Shut down and at rest: the process may end.
+    done: bool,
+}
+
+impl Agent {
+    /// Agent time: the wall clock in real time, the simulator's in lockstep.
+    fn now(&self) -> f64 {
+        if self.lockstep {
+            self.last_state.1
+        } else {
+            cdpr_net::now_s()
+        }
+    }
+
+    fn on_command(&mut self, bytes: &[u8]) -> Result<()> {
+        match self.core.on_command_bytes(bytes, self.now()) {
+            Err(e) => {
+                warn(&format!("base {}: {e}", self.id));
+                Ok(())
+            }
+            // In real time a valid command is applied at once (the timer is only the
+            // watchdog); in lockstep when it answers the pending state.
+            Ok(()) if !self.lockstep => self.tick(),
+            Ok(()) => self.answer_pending(),
+        }
+    }
+
+    /// Lockstep only: a state snapshot (its header) arrived.
+    fn on_state(&mut self, bytes: &[u8]) -> Result<()> {
+        let Ok(st) = StateStamp::from_json(bytes) else {
+            return Ok(());
+        };
+        self.last_state = (st.seq, st.t_s);
+        self.core.on_state(self.now());
+        self.pending = Some((st.seq, st.t_s, Instant::now()));
+        // The command for this state may have overtaken it (it comes from another process).
+        self.answer_pending()
+    }
+
+    /// A peer's liveliness token came or went.
+    fn on_peer(&mut self, role: Role, alive: bool) -> Result<()> {
+        self.core.on_peer(role, alive);
+        self.seen_every_peer |= !self.core.peer_missing();
+        if self.lockstep {
+            self.answer_pending()
+        } else {
+            Ok(())
+        }
+    }
+
+    /// Lockstep: ticks once the command for the pending state is here and every peer is known.
+    /// At the start a peer's token may still be on its way when the first state and command
+    /// arrive (they come over other links): waiting for it keeps lockstep deterministic, where
+    /// ticking at once would hold this base still for a period that the in-process run moves.
+    fn answer_pending(&mut self) -> Result<()> {
+        let answered = match (self.pending, self.core.command()) {
+            (Some((seq, _, _)), Some(c)) => c.state_seq >= seq,
+            _ => false,
+        };
+        if answered && !self.core.peer_missing() {
+            self.tick()
+        } else {
+            Ok(())
+        }
+    }
+
+    fn on_watchdog(&mut self) -> Result<()> {
+        let tick_now = if self.lockstep {
+            // No answer to the pending state: tick anyway once a peer that was there is gone
+            // (or after LOCKSTEP_HUNG), so that a lost coordinator still leads to a stop on the
+            // simulator's time. A slow coordinator is waited for: lockstep stays deterministic
+            // on a loaded machine.
+            self.pending.is_some_and(|(_, _, at)| {
+                let waited = at.elapsed();
+                let lost = self.seen_every_peer && self.core.peer_missing();
+                (lost && waited > Duration::from_millis(50)) || waited > LOCKSTEP_HUNG
+            })
+        } else {
+            // Only if no command made the agent tick for a period.
+            self.last_tick.elapsed().as_secs_f64() >= 0.9 * self.period_s
+        };
+        if tick_now { self.tick() } else { Ok(()) }
+    }
+
+    /// One step of the state machine, and the velocity it gives to the motors.
+    fn tick(&mut self) -> Result<()> {
+        let state_seq = self.pending.take().map_or(self.last_state.0, |p| p.0);
+        let t = self.now();
+        let dt = if self.lockstep {
+            self.period_s
+        } else {
+            self.last_tick
+                .elapsed()
+                .as_secs_f64()
+                .min(2.0 * self.period_s)
+        };
+        self.last_tick = Instant::now();
+        let v = self.core.tick(t, dt);
+        let (cmd_seq, cmd_state_seq, compute_us) = self
+            .core
+            .command()
+            .map_or((0, 0, 0.0), |c| (c.seq, c.state_seq, c.compute_us));
+        match &self.sim_motors {
+            Some(m) => m.send(v, state_seq, (cmd_seq, cmd_state_seq), compute_us)?,
+            None => self.dry.apply(v, state_seq, cmd_seq, compute_us)?,
+        }
+        self.ticks += 1;
+        if self.ticks % 5 == 0 || self.core.mode() != AgentMode::Running {
+            cdpr_net::put_now(&self.status_pub, &self.core.status(t))?;
+        }
+        let shut_down = self.core.stop_reason() == Some(&crate::StopReason::Shutdown);
+        if shut_down && self.core.mode() == AgentMode::Stopped {
+            self.done = true;
+        } else if shut_down && self.lockstep {
+            // Nobody ticks a lockstep agent after shutdown: brake on the wall clock.
+            while self.core.mode() != AgentMode::Stopped {
+                let v = self.core.tick(t, self.period_s);
+                if let Some(m) = &self.sim_motors {
+                    m.send(v, state_seq, (0, 0), 0.0)?;
+                }
+            }
+            self.done = true;
+        }
+        Ok(())
+    }
+}
+
+/// The shared state of the callbacks and the main loop. A handler that panicked leaves it as it
+/// was: the next event carries on with it (the agent's own checks still apply).
+fn lock(m: &Mutex<Agent>) -> std::sync::MutexGuard<'_, Agent> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The `cdpr-base-agent` command line: parses `args` (the first is the program's name) and runs
+/// the agent until it is told to stop.
+pub fn main_from<I, T>(args: I) -> Result<()>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = Cli::parse_from(args);
+    cdpr_net::block_on(run(cli))?
+}
+
+async fn run(cli: Cli) -> Result<()> {
+    cdpr_net::init_log();
+    let file: RobotFile = match &cli.config {
+        Some(p) => toml::from_str(
+            &std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
+        )
+        .with_context(|| format!("{}", p.display()))?,
+        None => RobotFile::default(),
+    };
+    let id = cli
+        .id
+        .or(file.id)
+        .context("no base id: give --id or `id` in the configuration")?;
+    if !(1..=4).contains(&id) {
+        bail!("base id must be 1..=4, got {id}");
+    }
+    let net = cli.net.apply(file.net)?;
+    let keys = net.keys()?;
+    let session = net.open().await?;
+    let lockstep = cli.clock.is_lockstep();
+    let sim_motors = match cli.motors {
+        MotorsKind::Sim => Some(SimMotors {
+            publisher: cdpr_net::publisher(&session, keys.applied(id)).await?,
+            base_id: id,
+        }),
+        MotorsKind::DryRun => None,
+    };
+    let agent = Arc::new(Mutex::new(Agent {
+        id,
+        core: AgentCore::new(id, file.agent.clone(), Role::all()),
+        sim_motors,
+        dry: DryRun::default(),
+        status_pub: cdpr_net::publisher(&session, keys.status(id)).await?,
+        lockstep,
+        period_s: cli.period_s,
+        pending: None,
+        last_state: (0, 0.0),
+        ticks: 0,
+        last_tick: Instant::now(),
+        seen_every_peer: false,
+        done: false,
+    }));
+    // Wakes the main loop once the agent has shut down from a callback's tick.
+    let finished = Arc::new(tokio::sync::Notify::new());
+    // What every handler does after an event: report an error, wake the main loop when done.
+    let handle = {
+        let finished = finished.clone();
+        Arc::new(move |what: &str, r: Result<()>, a: &Agent| {
+            if let Err(e) = r {
+                warn(&format!("base {}: {what}: {e:#}", a.id));
+            }
+            if a.done {
+                finished.notify_one();
+            }
+        })
+    };
+    // Commands are handled on Zenoh's receiving thread: decoded, checked, applied and answered
+    // without a hand-over to another thread.
+    let _cmd_sub = {
+        let (agent, handle) = (agent.clone(), handle.clone());
+        cdpr_net::subscribe_with(&session, keys.command(id), move |s| {
+            let mut a = lock(&agent);
+            let r = a.on_command(&s.payload().to_bytes());
+            handle("command", r, &a);
+        })
+        .await?
+    };
+    // In real time the agent does not subscribe to the state: every command names the snapshot
+    // it was computed from, which tells the state's freshness (AgentCore::on_command), and a
+    // state then wakes one process (the coordinator) instead of five. In lockstep the agent
+    // runs on the simulator's clock, which it reads from the state.
+    let _state_sub = if lockstep {
+        let (agent, handle) = (agent.clone(), handle.clone());
+        Some(
+            cdpr_net::subscribe_with(&session, keys.state(), move |s| {
+                let mut a = lock(&agent);
+                let r = a.on_state(&s.payload().to_bytes());
+                handle("state", r, &a);
+            })
+            .await?,
+        )
+    } else {
+        None
+    };
+    let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
+    // The token says "ready": declared after every subscription, so that nobody acts on this
+    // agent's presence before it hears its commands (declarations reach a peer in order).
+    let _token = cdpr_net::announce(&session, &keys, Role::Base(id)).await?;
+    let mut ticker = tokio::time::interval(Duration::from_secs_f64(cli.period_s));
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
+    let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    loop {
+        tokio::select! {
+            s = alive_sub.recv_async() => {
+                let Ok(s) = s else { break };
+                if let Some((role, alive)) = cdpr_net::peer_event(&keys, &s) {
+                    let mut a = lock(&agent);
+                    let r = a.on_peer(role, alive);
+                    handle("peer", r, &a);
+                }
+            }
+            _ = ticker.tick() => {
+                let mut a = lock(&agent);
+                let r = a.on_watchdog();
+                handle("watchdog", r, &a);
+            }
+            _ = sigint.recv() => { lock(&agent).core.shutdown(); }
+            _ = sigterm.recv() => { lock(&agent).core.shutdown(); }
+            _ = finished.notified() => {}
+        }
+        if lock(&agent).done {
+            break;
+        }
+    }
+    drop(_token);
+    session.close().await.map_err(anyhow::Error::msg)?;
+    Ok(())
+}
+
+fn warn(msg: &str) {
+    eprintln!("warning: {msg}");
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_example_robot_configuration_parses() {
+        let text = include_str!("../../config/robot.example.toml");
+        let f: super::RobotFile = toml::from_str(text).unwrap();
+        assert_eq!(f.id, Some(1));
+        assert_eq!(f.net.mode, cdpr_net::Mode::Client);
+        assert_eq!(f.net.prefix, "cdpr/lab-a");
+        f.net.zenoh_config().unwrap();
+        assert!(toml::from_str::<super::RobotFile>("[net]\nmdoe = \"peer\"\n").is_err());
+    }
+}

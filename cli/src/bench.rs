@@ -1,0 +1,189 @@
+//! `cdpr bench`: the figures of every hot path, each beside its reference where one exists in
+//! the same run (raw Zenoh for the network, onnxruntime for the policy).
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use cdpr_coordinator::ControllerKind;
+use cdpr_proto::scenario::Scenario;
+use serde::Serialize;
+
+use crate::learn::DEFAULT_MODEL;
+
+/// Median and 99th percentile.
+#[derive(Debug, Serialize)]
+pub struct Percentiles {
+    p50: f64,
+    p99: f64,
+    max: f64,
+    samples: usize,
+}
+
+/// The percentiles of `v` (its order does not matter).
+pub fn percentiles(mut v: Vec<f64>) -> Percentiles {
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    Percentiles {
+        p50: at(0.5),
+        p99: at(0.99),
+        max: at(1.0),
+        samples: v.len(),
+    }
+}
+
+#[derive(Serialize)]
+struct Bench {
+    scenario: String,
+    ttc_solve_us: Percentiles,
+    coordinator_cycle_us: Percentiles,
+    ttc_sqp_iterations_mean: f64,
+    sim_control_periods_per_s: f64,
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    network: Option<NetworkBench>,
+    /// Which policy file the inference figures used.
+    policy_model: String,
+    /// One state through the policy with tract (the coordinator's path), us.
+    policy_inference_us: Percentiles,
+    /// The same file and states with onnxruntime from Python (`bench/policy_onnxruntime.py`),
+    /// when python3 with onnxruntime is installed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    policy_inference_onnxruntime_us: Option<serde_json::Value>,
+    /// Median of one SAC update at batch 256 (burn, flex backend, one thread), ms.
+    sac_update_ms: f64,
+    /// Training-environment decisions per second (one environment, 5 control periods each).
+    env_steps_per_s: f64,
+}
+
+/// The distributed loop's figures, with the raw Zenoh reference measured in the same run.
+#[derive(Serialize)]
+pub struct NetworkBench {
+    /// From the sim publishing a state to an agent applying the command computed from it.
+    e2e_latency_us: Percentiles,
+    /// The same minus the coordinator's compute time for that cycle.
+    transport_overhead_us: Percentiles,
+    /// Raw Zenoh round trip between two processes, back to back.
+    zenoh_pingpong_us: Percentiles,
+    /// The same, one round trip per control period (as the loop sends): the processes sleep
+    /// between messages, as in the loop.
+    zenoh_pingpong_paced_us: Percentiles,
+    /// Size of the ping-pong message (a base command on the wire).
+    zenoh_pingpong_bytes: usize,
+    /// Raw Zenoh in the loop's own pattern and sizes, one state per control period: a state to
+    /// a relay process, four commands from it to four processes, each stamping its command on
+    /// receipt (`e2e_latency_us` with no control code: what the loop's transport costs at
+    /// least on this machine).
+    zenoh_fanout_paced_us: Percentiles,
+    /// Whether Zenoh's low-latency transport was on (`CDPR_LOW_LATENCY`).
+    low_latency_transport: bool,
+}
+
+/// Runs the distributed loop in real time for `network_s`, then the ping-pong references.
+pub fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBench> {
+    eprintln!(
+        "bench: {network_s} s of the distributed loop in real time, then raw Zenoh references"
+    );
+    // Read before the run: a bad scenario fails at once.
+    let scenario = Scenario::from_file(scenario_path)?;
+    let period = std::time::Duration::from_secs_f64(scenario.params.sim.control_period_s);
+    let sizes = crate::netbench::WireSizes::of(&scenario)?;
+    let lat = crate::netbench::distributed_latency(scenario_path, network_s)?;
+    if lat.e2e_us.is_empty() {
+        bail!("the distributed run recorded no latency sample");
+    }
+    // The ping-pong's message: a base command, the message of the last hop.
+    let bytes = sizes.command;
+    Ok(NetworkBench {
+        e2e_latency_us: percentiles(lat.e2e_us),
+        transport_overhead_us: percentiles(lat.transport_us),
+        zenoh_pingpong_us: percentiles(crate::netbench::pingpong(bytes, 2000, None)?),
+        zenoh_pingpong_paced_us: percentiles(crate::netbench::pingpong(bytes, 500, Some(period))?),
+        zenoh_pingpong_bytes: bytes,
+        zenoh_fanout_paced_us: percentiles(crate::netbench::fanout(sizes, 500, period)?),
+        low_latency_transport: cdpr_net::NetConfig::default().with_env()?.low_latency,
+    })
+}
+
+/// Times the policy: `model` if it exists, else a freshly initialised network exported the
+/// same way (same graph, same cost).
+fn policy_bench(model: &Path) -> Result<(String, Percentiles, Option<serde_json::Value>)> {
+    let (path, bytes) = if model.exists() {
+        (model.to_path_buf(), std::fs::read(model)?)
+    } else {
+        let sac = cdpr_train::sac::Sac::new(Default::default(), 1);
+        let w = sac.actor.to_weights(&sac.normaliser, 0.2);
+        let bytes = cdpr_policy::onnx::export(&w, 5, "{}", &[]).map_err(anyhow::Error::msg)?;
+        let tmp = std::env::temp_dir().join(format!("cdpr-bench-{}.onnx", std::process::id()));
+        std::fs::write(&tmp, &bytes)?;
+        (tmp, bytes)
+    };
+    let mut policy = cdpr_policy::SacPolicy::from_bytes(&bytes, &path)?;
+    let states: Vec<[f32; 28]> = (0..10_200)
+        .map(|k| std::array::from_fn(|j| ((k * 31 + j * 7) as f32 * 0.013).sin()))
+        .collect();
+    let mut us = Vec::with_capacity(10_000);
+    for (k, s) in states.iter().enumerate() {
+        let t = Instant::now();
+        let a = policy.act(s)?;
+        std::hint::black_box(a);
+        if k >= 200 {
+            us.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    let reference = std::process::Command::new("python3")
+        .arg("bench/policy_onnxruntime.py")
+        .arg(&path)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| serde_json::from_slice(&o.stdout).ok());
+    if path != model {
+        // The stand-in network's file served its purpose.
+        let _ = std::fs::remove_file(&path);
+    }
+    Ok((path.display().to_string(), percentiles(us), reference))
+}
+
+/// `cdpr bench`: the solver's, the cycle's, the simulator's, the policy's and the learner's
+/// figures, then (for `network_s` > 0) the distributed loop's, as JSON on stdout.
+pub fn bench(scenario_path: &Path, network_s: f64) -> Result<()> {
+    let scenario = &Scenario::from_file(scenario_path)?;
+    let run = cdpr_closed_loop::run_with(
+        scenario,
+        cdpr_closed_loop::avoidance(ControllerKind::Apf, scenario),
+        false,
+        |_| {},
+    )?;
+    if run.cycles.is_empty() {
+        bail!("the scenario has no control period");
+    }
+    let iters = run
+        .cycles
+        .iter()
+        .map(|c| c.ttc.sqp_iterations as f64)
+        .sum::<f64>()
+        / run.cycles.len() as f64;
+    let out = Bench {
+        scenario: scenario.name.clone(),
+        ttc_solve_us: percentiles(run.cycles.iter().map(|c| c.ttc.solve_us).collect()),
+        coordinator_cycle_us: percentiles(run.cycles.iter().map(|c| c.cycle_us).collect()),
+        ttc_sqp_iterations_mean: iters,
+        sim_control_periods_per_s: cdpr_sim::bench::run(100_000).control_periods_per_s,
+        network: None,
+        policy_model: String::new(),
+        policy_inference_us: percentiles(vec![0.0]),
+        policy_inference_onnxruntime_us: None,
+        sac_update_ms: cdpr_train::bench::sac_update_ms(256, 30),
+        env_steps_per_s: cdpr_train::bench::env_steps_per_s(20_000),
+    };
+    let mut out = out;
+    let (model, inference, reference) = policy_bench(Path::new(DEFAULT_MODEL))?;
+    out.policy_model = model;
+    out.policy_inference_us = inference;
+    out.policy_inference_onnxruntime_us = reference;
+    if network_s > 0.0 {
+        out.network = Some(network_bench(scenario_path, network_s)?);
+    }
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}

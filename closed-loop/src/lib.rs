@@ -1,0 +1,130 @@
+//! The closed loop of simulator, coordinator and base agents in one process, at the control
+//! period, as fast as the machine allows: what `cdpr run --in-process` runs, what the training's
+//! deployment episodes and `cdpr eval --in-coordinator` run, and what the tests drive.
+//!
+//! The commands pass through four in-process base agents ([`cdpr_base_agent::AgentCore`], on the
+//! simulator's clock) exactly as they do in a distributed lockstep run, so that the two modes
+//! give the same trajectory.
+
+use cdpr_proto::scenario::Scenario;
+use cdpr_sim::SimError;
+use cdpr_sim::run::{Control, Progress, Recorder, Summary, run_scenario};
+
+use cdpr_base_agent::{AgentConfig, AgentCore};
+use cdpr_proto::NUM_BASES;
+use cdpr_proto::keys::Role;
+use cdpr_proto::msg::{BaseCommand, SCHEMA_VERSION};
+
+use cdpr_coordinator::avoidance::AvoidanceController;
+use cdpr_coordinator::ttc::TtcStatus;
+use cdpr_coordinator::{ControllerKind, Coordinator, CycleOutput};
+
+/// How long a command stays valid, in control periods (the coordinator node uses the same).
+pub const COMMAND_VALIDITY_PERIODS: f64 = 2.0;
+
+/// The agents' limits for a scenario: its robot's speed and acceleration.
+pub fn agent_config(scenario: &Scenario) -> AgentConfig {
+    let r = &scenario.params.robot;
+    AgentConfig {
+        v_max_mps: r.v_max_mps,
+        a_max_mps2: r.a_max_mps2,
+        stop_decel_mps2: r.a_max_mps2,
+        ..AgentConfig::default()
+    }
+}
+
+/// The avoidance controller of a classical kind for a scenario (`None` for the TTC alone).
+pub fn avoidance(
+    kind: ControllerKind,
+    scenario: &Scenario,
+) -> Option<Box<dyn AvoidanceController>> {
+    cdpr_teacher::classical_avoidance(kind, &scenario.params.robot)
+}
+
+/// The coordinator for a scenario: its parameters, its trajectory, the chosen controllers.
+pub fn coordinator_for(scenario: &Scenario, kind: ControllerKind) -> Coordinator {
+    Coordinator::for_scenario_with(scenario, avoidance(kind, scenario))
+}
+
+/// What an in-process run produced.
+pub struct InProcessRun {
+    /// The summary (mode `in-process`).
+    pub summary: Summary,
+    /// The recorder, with the trace if one was kept.
+    pub recorder: Recorder,
+    /// Every period's coordinator output.
+    pub cycles: Vec<CycleOutput>,
+}
+
+/// Runs a scenario with sim and coordinator in this process.
+pub fn run(
+    scenario: &Scenario,
+    kind: ControllerKind,
+    keep_trace: bool,
+    progress: impl FnMut(&Progress),
+) -> Result<InProcessRun, SimError> {
+    run_with(scenario, avoidance(kind, scenario), keep_trace, progress)
+}
+
+/// Runs a scenario with sim and coordinator in this process, with any avoidance controller.
+pub fn run_with(
+    scenario: &Scenario,
+    avoidance: Option<Box<dyn AvoidanceController>>,
+    keep_trace: bool,
+    progress: impl FnMut(&Progress),
+) -> Result<InProcessRun, SimError> {
+    let mut coord = Coordinator::for_scenario_with(scenario, avoidance);
+    let name = coord.controller_name().to_string();
+    let mut cycles = Vec::new();
+    let period = scenario.params.sim.control_period_s;
+    let mut agents: Vec<AgentCore> = (1..=NUM_BASES as u8)
+        .map(|id| {
+            let mut a = AgentCore::new(id, agent_config(scenario), Role::all());
+            for r in Role::all() {
+                a.on_peer(r, true);
+            }
+            a
+        })
+        .collect();
+    let mut seq = 0;
+    let (world, recorder) = run_scenario(
+        scenario,
+        |measured, _t| {
+            let out = coord.cycle(measured);
+            cycles.push(out);
+            seq += 1;
+            let t = measured.t_s;
+            let commands = std::array::from_fn(|i| {
+                let a = &mut agents[i];
+                a.on_state(t);
+                let cmd = BaseCommand {
+                    schema: SCHEMA_VERSION,
+                    base_id: i as u8 + 1,
+                    seq,
+                    stamp_s: t,
+                    valid_until_s: t + COMMAND_VALIDITY_PERIODS * period,
+                    v_mps: out.commands[i],
+                    state_seq: measured.seq,
+                    compute_us: out.cycle_us,
+                };
+                // The coordinator's commands are always valid; a refusal would be a bug, and
+                // the agent then holds its last command (or stops), as it would on the robot.
+                let _ = a.on_command(cmd, t);
+                a.tick(t, period)
+            });
+            Control {
+                commands,
+                target: out.target.p,
+                ttc_infeasible: out.ttc.status == TtcStatus::Infeasible,
+            }
+        },
+        keep_trace,
+        progress,
+    )?;
+    let summary = recorder.summary(&world, &scenario.name, "in-process", &name);
+    Ok(InProcessRun {
+        summary,
+        recorder,
+        cycles,
+    })
+}

@@ -1,0 +1,41 @@
+//! Subscribing and decoding: a callback on Zenoh's receiving thread for the control messages,
+//! a FIFO channel for the rest; payloads decoded as JSON with the schema and values checked.
+
+use cdpr_proto::msg::{Message, MessageError};
+use zenoh::Session;
+use zenoh::sample::Sample;
+
+use crate::error::{NetError, Result};
+
+/// Decodes a sample's payload as message `M` (JSON, schema, values checked).
+pub fn decode<M: Message>(sample: &Sample) -> Result<M, MessageError> {
+    M::from_json(&sample.payload().to_bytes())
+}
+
+/// A subscriber that runs `callback` on Zenoh's receiving thread for each sample: the fast path
+/// of the control messages (no channel, no second thread). The callback must not block.
+pub async fn subscribe_with<F>(
+    session: &Session,
+    key: String,
+    callback: F,
+) -> Result<zenoh::pubsub::Subscriber<()>>
+where
+    F: Fn(Sample) + Send + Sync + 'static,
+{
+    session
+        .declare_subscriber(key.clone())
+        .callback(callback)
+        .await
+        .map_err(NetError::zenoh(format!("cannot subscribe to {key}")))
+}
+
+/// The subscriber [`subscribe`] and [`watch_peers`] return: samples queue in a FIFO channel.
+pub type Subscriber = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>;
+
+/// A subscriber with the default (FIFO) handler.
+pub async fn subscribe(session: &Session, key: String) -> Result<Subscriber> {
+    session
+        .declare_subscriber(key.clone())
+        .await
+        .map_err(NetError::zenoh(format!("cannot subscribe to {key}")))
+}
