@@ -130,3 +130,26 @@ fn the_default_policy_runs_from_any_folder_and_a_wrong_path_is_named() {
     assert!(err.contains("models/missing.onnx"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The node binaries run inside `cdpr` (what the launcher starts where they are not installed
+/// beside it), and an unknown node is refused with the list of known ones.
+#[test]
+fn the_nodes_run_inside_cdpr() {
+    for (node, usage) in [
+        ("cdpr-sim", "Usage: cdpr-sim"),
+        ("cdpr-base-agent", "Usage: cdpr-base-agent"),
+        ("cdpr-coordinator", "Usage: cdpr-coordinator"),
+    ] {
+        let out = cdpr(&["exec-node", node, "--help"]);
+        assert!(
+            out.status.success(),
+            "{node}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains(usage), "{node}: {text}");
+    }
+    let out = cdpr(&["exec-node", "cdpr-nope"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cdpr-coordinator"));
+}

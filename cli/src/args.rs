@@ -1,0 +1,288 @@
+//! The `cdpr` command line's arguments: the subcommands and their flags, and the controller
+//! each names.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use cdpr::learn::{self, DEFAULT_MODEL, EvalController};
+use cdpr_coordinator::ControllerKind;
+use cdpr_coordinator::avoidance::AvoidanceController;
+use cdpr_net::Clock;
+use cdpr_policy::SacController;
+use cdpr_proto::scenario::Scenario;
+use cdpr_teacher::Detour;
+use clap::{Parser, Subcommand, ValueEnum};
+
+#[derive(Parser)]
+#[command(
+    name = "cdpr",
+    version,
+    about = "CDPR with four mobile bases: run, plot, benchmark"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Which controllers move the bases (see `cdpr_coordinator::ControllerKind`).
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ControllerArg {
+    /// The tracking controller alone (no obstacle avoidance, no target reset).
+    Ttc,
+    /// TTC fused with the artificial-potential-field avoidance baseline.
+    Apf,
+    /// TTC fused with the learned SAC policy (`--model`; default: the committed one, built in).
+    Sac,
+    /// TTC fused with the scripted detour planner that teaches the policy.
+    Detour,
+}
+
+impl ControllerArg {
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerArg::Ttc => "ttc",
+            ControllerArg::Apf => "apf",
+            ControllerArg::Sac => "sac",
+            ControllerArg::Detour => "detour",
+        }
+    }
+
+    /// The same controller as `cdpr eval` names it.
+    pub fn eval_kind(self) -> EvalController {
+        match self {
+            ControllerArg::Ttc => EvalController::Ttc,
+            ControllerArg::Apf => EvalController::Apf,
+            ControllerArg::Sac => EvalController::Sac,
+            ControllerArg::Detour => EvalController::Detour,
+        }
+    }
+
+    /// The avoidance controller for an in-process run.
+    pub fn avoidance(
+        self,
+        scenario: &Scenario,
+        model: &Path,
+        detour: Option<&Path>,
+    ) -> Result<Option<Box<dyn AvoidanceController>>> {
+        Ok(match self {
+            ControllerArg::Ttc => cdpr_closed_loop::avoidance(ControllerKind::Ttc, scenario),
+            ControllerArg::Apf => cdpr_closed_loop::avoidance(ControllerKind::Apf, scenario),
+            ControllerArg::Detour => Some(Box::new(Detour::new(
+                learn::detour_config(detour)?,
+                &scenario.params.robot,
+            ))),
+            ControllerArg::Sac => Some(Box::new(SacController::load(
+                model,
+                scenario.params.robot.v_max_mps,
+            )?)),
+        })
+    }
+}
+
+/// Which controller `cdpr eval` drives.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EvalControllerArg {
+    /// The learned policy alone (`--model`).
+    Sac,
+    /// The artificial potential field alone.
+    Apf,
+    /// The tracking controller alone, straight at the target.
+    Ttc,
+    /// The scripted detour planner that teaches the policy.
+    Detour,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Run a scenario: sim and coordinator in one process, as fast as the machine allows.
+    Run {
+        /// Scenario file (TOML, see docs/SCENARIOS.md).
+        scenario: PathBuf,
+        /// Run sim and coordinator in this process.
+        #[arg(
+            long,
+            conflicts_with = "distributed",
+            required_unless_present = "distributed"
+        )]
+        in_process: bool,
+        /// Run the sim, four base agents and the coordinator as separate processes on localhost
+        /// over Zenoh.
+        #[arg(long)]
+        distributed: bool,
+        /// Clock of a distributed run: `realtime`, or `lockstep` (deterministic, as fast as the
+        /// machine allows).
+        #[arg(long, value_enum, default_value_t = Clock::Realtime)]
+        clock: Clock,
+        /// Which controller moves the bases (default: `sac`, the committed policy).
+        #[arg(long, value_enum)]
+        controller: Option<ControllerArg>,
+        /// The learned policy for `--controller sac`.
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+        /// Settings of `--controller detour` (TOML of `DetourConfig`; default: its defaults).
+        #[arg(long)]
+        detour_config: Option<PathBuf>,
+        /// For `--controller apf` or `detour` in process: the obstacle in the avoidance
+        /// controller's state led this far ahead at its estimated velocity, s, as a policy
+        /// trained with that lead sees it (a policy's lead is the one in its file).
+        #[arg(long)]
+        obstacle_lead_s: Option<f64>,
+        /// Write the summary JSON here (it is printed on stdout too).
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Write the trajectory plot (top and side views, like the paper's Fig. 8) here: SVG, or
+        /// PNG when the name ends in `.png` (labels need a system font, e.g. fonts-dejavu-core).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Write one JSON line per control period here: time, target, alpha, TTC and avoidance
+        /// velocities, TTC status, timings.
+        #[arg(long)]
+        telemetry: Option<PathBuf>,
+        /// Write the true state of every control period here (JSON array: t_s, mp, bases,
+        /// target).
+        #[arg(long)]
+        trace: Option<PathBuf>,
+        /// No progress line.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// The main job: the low-obstacle scenario, distributed over Zenoh on localhost, in real
+    /// time, with its plot (`low-obstacle.png`).
+    Demo {
+        /// Where to draw the plot.
+        #[arg(long, default_value = "low-obstacle.png")]
+        plot: PathBuf,
+    },
+    /// Train the learned obstacle-avoidance policy (SAC) and export it as ONNX.
+    Train {
+        /// 2: stage 1 on r1, then r2 (the paper's strategy); 1: r2 only (the reference).
+        #[arg(long, default_value_t = 2)]
+        stages: u8,
+        /// The ONNX file to write; `<out>.json` (summary) and `<out>.ckpt.json` (checkpoint) go
+        /// beside it.
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        out: PathBuf,
+        /// A TOML file of training settings (`cdpr_train::TrainConfig`).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Wall-time budget, minutes.
+        #[arg(long)]
+        max_minutes: Option<f64>,
+        /// Update budget.
+        #[arg(long)]
+        max_updates: Option<u64>,
+        /// Go on from `<out>.ckpt.json` if it exists.
+        #[arg(long)]
+        resume: bool,
+        /// Start from this exported policy's weights (a soup, say) in place of the run's own
+        /// or the checkpoint's; the critics and counters are the run's.
+        #[arg(long)]
+        init_policy: Option<PathBuf>,
+    },
+    /// Seeded episodes from the training distribution, the same for every controller.
+    Eval {
+        /// The controller.
+        #[arg(long, value_enum, default_value = "sac")]
+        controller: EvalControllerArg,
+        /// The policy for `sac`.
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+        /// Settings of `detour` (TOML of `DetourConfig`; default: its defaults).
+        #[arg(long)]
+        detour_config: Option<PathBuf>,
+        /// Episodes.
+        #[arg(long, default_value_t = 200)]
+        episodes: usize,
+        /// Seed of the episodes.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write the report here (it is printed on stdout too).
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Without observation noise, action latency and base lag.
+        #[arg(long)]
+        nominal: bool,
+        /// For apf, ttc and detour: the obstacle's position in the state led this far ahead at
+        /// its estimated velocity, s (a policy's lead is the one in its file). With
+        /// `--in-coordinator`, for apf and detour (the coordinator leads the obstacle for them).
+        #[arg(long)]
+        obstacle_lead_s: Option<f64>,
+        /// Instead of training episodes: random scenarios like the paper's experiments (a
+        /// straight 3 m path at 0.06 m/s, an obstacle of the training ranges that stops on it,
+        /// half of them moving in first) through the full coordinator (TTC + avoidance +
+        /// fusion); `--episodes` of them. Success: no contact and the goal reached.
+        #[arg(long, conflicts_with = "nominal")]
+        in_coordinator: bool,
+        /// Write every episode's statistics here (JSON array).
+        #[arg(long)]
+        per_episode: Option<PathBuf>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Export the policy a training checkpoint holds now (its last weights; `cdpr train`
+    /// exports its best evaluation's) as ONNX.
+    Export {
+        /// The checkpoint (`<out>.ckpt.json` of a `cdpr train` run).
+        checkpoint: PathBuf,
+        /// The ONNX file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Average the weights of several exported policies fine-tuned from one network (a model
+    /// soup) into one ONNX file, with a record of its members beside it (`<out>.soup.json`).
+    Soup {
+        /// The members: ONNX files `cdpr train` or `cdpr export` wrote, with the same
+        /// environment, decision period, lead, choice of passing over and output gain.
+        members: Vec<PathBuf>,
+        /// The ONNX file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Draw training curves (accumulated reward against episodes, like the paper's Fig. 7) from
+    /// the summaries `cdpr train` wrote.
+    PlotTraining {
+        /// Summaries (`<out>.json`), one curve each.
+        summaries: Vec<PathBuf>,
+        /// The picture (SVG, or PNG by extension).
+        #[arg(long, default_value = "docs/training-curves.svg")]
+        out: PathBuf,
+    },
+    /// Speed figures as one JSON object.
+    Bench {
+        /// Scenario whose control periods are timed.
+        #[arg(long, default_value = "scenarios/curve.toml")]
+        scenario: PathBuf,
+        /// Seconds of real-time distributed run for the latency figures (0: skip them).
+        #[arg(long, default_value_t = 20.0)]
+        network_s: f64,
+        /// Only the distributed loop's figures (skips the compute benchmarks).
+        #[arg(long)]
+        network_only: bool,
+    },
+    /// The far side of the Zenoh ping-pong reference (used by `cdpr bench`).
+    #[command(hide = true)]
+    ZenohPong {
+        #[arg(long)]
+        prefix: String,
+        #[arg(long)]
+        listen: Vec<String>,
+        #[arg(long)]
+        connect: Vec<String>,
+    },
+    /// A relay of the raw Zenoh fan-out reference (used by `cdpr bench`).
+    #[command(hide = true)]
+    ZenohRelay {
+        #[command(flatten)]
+        net: cdpr_net::NetArgs,
+        /// Play this base (else the coordinator).
+        #[arg(long)]
+        base: Option<u8>,
+        /// Size of each answer, bytes.
+        #[arg(long)]
+        bytes: usize,
+    },
+}
