@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use cdpr_closed_loop::{self as in_process, InProcessRun};
+use cdpr_closed_loop::InProcessRun;
 use cdpr_coordinator::CycleOutput;
 use cdpr_coordinator::avoidance::AvoidanceController;
 use cdpr_net::Clock;
@@ -418,7 +418,7 @@ fn run_in_process(
     progress: bool,
 ) -> Result<InProcessRun> {
     let wall = Instant::now();
-    let run = in_process::run_with(scenario, avoidance, keep_trace, |p: &Progress| {
+    let run = cdpr_closed_loop::run_with(scenario, avoidance, keep_trace, |p: &Progress| {
         if progress {
             eprint!(
                 "\r[{}] {:>5.1} / {:.1} s simulated, {:.1} s wall, tracking error {:.3} m, contact periods {}   ",

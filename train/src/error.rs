@@ -134,12 +134,4 @@ impl TrainError {
             source: Box::new(self),
         }
     }
-
-    /// The error inside any [`TrainError::In`] locations.
-    pub fn innermost(&self) -> &TrainError {
-        match self {
-            TrainError::In { source, .. } => source.innermost(),
-            other => other,
-        }
-    }
 }
