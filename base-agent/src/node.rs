@@ -244,8 +244,7 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    let cli = Cli::parse_from(args);
-    cdpr_net::block_on(run(cli))?
+    cdpr_net::run_node(args, run)?
 }
 
 async fn run(cli: Cli) -> Result<()> {

@@ -189,8 +189,7 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    let cli = Cli::parse_from(args);
-    cdpr_net::block_on(run(cli))?
+    cdpr_net::run_node(args, run)?
 }
 
 async fn run(cli: Cli) -> Result<()> {

@@ -37,3 +37,16 @@ pub fn block_on<F: std::future::Future>(main: F) -> Result<F::Output> {
 pub fn init_log() {
     zenoh::init_log_from_env_or("error");
 }
+
+/// A node's entry point: parses its command line `C` from `args` (the first is the program's
+/// name) and runs its async `main` on [`block_on`]'s runtime. Call it first thing in `main`.
+pub fn run_node<C, I, T, F, Fut>(args: I, main: F) -> Result<Fut::Output>
+where
+    C: clap::Parser,
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+    F: FnOnce(C) -> Fut,
+    Fut: std::future::Future,
+{
+    block_on(main(C::parse_from(args)))
+}
