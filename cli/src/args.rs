@@ -7,7 +7,7 @@ use anyhow::Result;
 use cdpr::learn::{self, DEFAULT_MODEL, EvalController};
 use cdpr_coordinator::ControllerKind;
 use cdpr_coordinator::avoidance::AvoidanceController;
-use cdpr_net::Clock;
+use cdpr_net::{Clock, Switch};
 use cdpr_policy::SacController;
 use cdpr_proto::scenario::Scenario;
 use cdpr_teacher::Detour;
@@ -79,6 +79,29 @@ impl ControllerArg {
     }
 }
 
+/// Which random scenarios `cdpr eval --in-coordinator` draws
+/// (`cdpr_train::deploy::ScenarioMix`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MixArg {
+    /// One obstacle that stands on the path or walks onto it and stops.
+    Paper,
+    /// Two such obstacles, one after the other.
+    TwoObstacles,
+    /// One obstacle that paces back and forth across the path and never stops.
+    NeverStops,
+}
+
+impl MixArg {
+    /// The library's mix.
+    pub fn mix(self) -> cdpr_train::deploy::ScenarioMix {
+        match self {
+            MixArg::Paper => cdpr_train::deploy::ScenarioMix::Paper,
+            MixArg::TwoObstacles => cdpr_train::deploy::ScenarioMix::TwoObstacles,
+            MixArg::NeverStops => cdpr_train::deploy::ScenarioMix::NeverStops,
+        }
+    }
+}
+
 /// Which controller `cdpr eval` drives.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum EvalControllerArg {
@@ -122,6 +145,10 @@ pub enum Command {
         /// Settings of `--controller detour` (TOML of `DetourConfig`; default: its defaults).
         #[arg(long)]
         detour_config: Option<PathBuf>,
+        /// The safety shield on every command (`cdpr_coordinator::shield`), in process and in
+        /// the distributed coordinator.
+        #[arg(long, value_enum, default_value_t = Switch::On)]
+        shield: Switch,
         /// For `--controller apf` or `detour` in process: the obstacle in the avoidance
         /// controller's state led this far ahead at its estimated velocity, s, as a policy
         /// trained with that lead sees it (a policy's lead is the one in its file).
@@ -216,6 +243,22 @@ pub enum Command {
         /// fusion); `--episodes` of them. Success: no contact and the goal reached.
         #[arg(long, conflicts_with = "nominal")]
         in_coordinator: bool,
+        /// With `--in-coordinator`: which random scenarios: `paper` (one obstacle, as above),
+        /// `two-obstacles` (two of them 1.1-1.6 m apart on a 4.5 m path), `never-stops` (one that paces
+        /// back and forth across the path).
+        #[arg(long, value_enum, default_value_t = MixArg::Paper, requires = "in_coordinator")]
+        mix: MixArg,
+        /// The safety shield on every command: in the coordinator with `--in-coordinator`, on
+        /// the policy's actions in the training episodes without.
+        #[arg(long, value_enum, default_value_t = Switch::On)]
+        shield: Switch,
+        /// Scenarios run at once with `--in-coordinator` (default: the machine's cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// With `--in-coordinator`: write every failed scenario here as a scenario file
+        /// (`failed-INDEX.toml`), to run it again with `cdpr run`.
+        #[arg(long, requires = "in_coordinator")]
+        failures: Option<PathBuf>,
         /// Write every episode's statistics here (JSON array).
         #[arg(long)]
         per_episode: Option<PathBuf>,
@@ -256,6 +299,10 @@ pub enum Command {
         /// Scenario whose control periods are timed.
         #[arg(long, default_value = "scenarios/curve.toml")]
         scenario: PathBuf,
+        /// Scenario of the safety shield's figures (obstacles that keep moving), run with the
+        /// committed policy.
+        #[arg(long, default_value = "scenarios/crossing.toml")]
+        shield_scenario: PathBuf,
         /// Seconds of real-time distributed run for the latency figures (0: skip them).
         #[arg(long, default_value_t = 20.0)]
         network_s: f64,

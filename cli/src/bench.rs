@@ -38,6 +38,17 @@ struct Bench {
     ttc_solve_us: Percentiles,
     coordinator_cycle_us: Percentiles,
     ttc_sqp_iterations_mean: f64,
+    /// The scenario the shield's figures come from (obstacles that keep moving), with the
+    /// committed policy.
+    shield_scenario: String,
+    /// The safety shield's whole filter in the periods it solved its program, us.
+    shield_solve_us: Percentiles,
+    /// Periods it solved (the rest passed the fused command through).
+    shield_solved_periods: usize,
+    /// The filter in the periods it passed the command through (the barriers' check alone), us.
+    shield_pass_us: Percentiles,
+    /// The coordinator's whole period on that scenario (target, TTC, policy, fusion, shield), us.
+    coordinator_cycle_with_shield_us: Percentiles,
     sim_control_periods_per_s: f64,
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     network: Option<NetworkBench>,
@@ -146,8 +157,19 @@ fn policy_bench(model: &Path) -> Result<(String, Percentiles, Option<serde_json:
 
 /// `cdpr bench`: the solver's, the cycle's, the simulator's, the policy's and the learner's
 /// figures, then (for `network_s` > 0) the distributed loop's, as JSON on stdout.
-pub fn bench(scenario_path: &Path, network_s: f64) -> Result<()> {
+pub fn bench(scenario_path: &Path, shield_path: &Path, network_s: f64) -> Result<()> {
     let scenario = &Scenario::from_file(scenario_path)?;
+    let shield_scenario = Scenario::from_file(shield_path)?;
+    let policy = cdpr_policy::SacController::load(
+        Path::new(DEFAULT_MODEL),
+        shield_scenario.params.robot.v_max_mps,
+    )?;
+    let shielded =
+        cdpr_closed_loop::run_with(&shield_scenario, Some(Box::new(policy)), false, |_| {})?;
+    let (solved, passed): (Vec<&cdpr_coordinator::CycleOutput>, Vec<_>) = shielded
+        .cycles
+        .iter()
+        .partition(|c| c.shield.status.acted());
     let run = cdpr_closed_loop::run_with(
         scenario,
         cdpr_closed_loop::avoidance(ControllerKind::Apf, scenario),
@@ -168,6 +190,13 @@ pub fn bench(scenario_path: &Path, network_s: f64) -> Result<()> {
         ttc_solve_us: percentiles(run.cycles.iter().map(|c| c.ttc.solve_us).collect()),
         coordinator_cycle_us: percentiles(run.cycles.iter().map(|c| c.cycle_us).collect()),
         ttc_sqp_iterations_mean: iters,
+        shield_scenario: shield_scenario.name.clone(),
+        shield_solve_us: percentiles(solved.iter().map(|c| c.shield.solve_us).collect()),
+        shield_solved_periods: solved.len(),
+        shield_pass_us: percentiles(passed.iter().map(|c| c.shield.solve_us).collect()),
+        coordinator_cycle_with_shield_us: percentiles(
+            shielded.cycles.iter().map(|c| c.cycle_us).collect(),
+        ),
         sim_control_periods_per_s: cdpr_sim::bench::run(100_000).control_periods_per_s,
         network: None,
         policy_model: String::new(),

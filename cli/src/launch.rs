@@ -102,6 +102,8 @@ pub struct Launch<'a> {
     pub model: &'a Path,
     /// Ask the sim for a trace (for the plot).
     pub trace: bool,
+    /// The coordinator's safety shield.
+    pub shield: cdpr_net::Switch,
 }
 
 /// Free TCP ports on the loopback, held until all are chosen.
@@ -243,6 +245,8 @@ impl Fleet {
             opts.controller,
             "--clock",
             opts.clock.as_str(),
+            "--shield",
+            opts.shield.as_str(),
         ]);
         c.arg("--model").arg(opts.model);
         c.args(net_args(4));

@@ -10,7 +10,7 @@ use cdpr_policy::{SacController, SacPolicy};
 use cdpr_proto::params::Params;
 use cdpr_teacher::{Detour, DetourConfig};
 use cdpr_train::deploy::{
-    CoordinatorReport, DeployConfig, ScenarioOutcome, evaluate_in_coordinator,
+    CoordinatorEval, CoordinatorReport, DeployConfig, ScenarioOutcome, evaluate_in_coordinator,
 };
 use cdpr_train::env::{EnvConfig, EpisodeStats};
 use cdpr_train::eval::{
@@ -87,6 +87,13 @@ pub struct EvalArgs {
     /// `--in-coordinator`, in the coordinator's state for it), s (`EnvConfig::obstacle_lead_s`;
     /// a policy's is its file's).
     pub obstacle_lead_s: Option<f64>,
+    /// The safety shield on the commands (in the coordinator) or on the actions (in the
+    /// training episodes).
+    pub shield: bool,
+    /// Which random scenarios with `--in-coordinator`.
+    pub mix: cdpr_train::deploy::ScenarioMix,
+    /// Scenarios run at once with `--in-coordinator`.
+    pub threads: usize,
     /// Progress bar on stderr.
     pub progress: bool,
 }
@@ -145,41 +152,60 @@ pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<Sc
     let model = args.model.clone();
     let detour = args.detour.clone();
     let controller = args.controller;
-    let mut make =
-        move |s: &cdpr_proto::scenario::Scenario| -> Option<Box<dyn AvoidanceController>> {
-            let c: Option<Box<dyn AvoidanceController>> = match controller {
-                EvalController::Sac => {
-                    let p = SacPolicy::from_bytes(&model_bytes, &model)
-                        .expect("the same bytes were loaded and checked above");
-                    Some(Box::new(SacController::new(p, s.params.robot.v_max_mps)))
-                }
-                EvalController::Apf => cdpr_closed_loop::avoidance(ControllerKind::Apf, s),
-                EvalController::Ttc => None,
-                EvalController::Detour => {
-                    Some(Box::new(Detour::new(detour.clone(), &s.params.robot)))
-                }
-            };
-            match lead {
-                Some(l) => c.map(|c| Box::new(WithLead::new(c, l)) as Box<dyn AvoidanceController>),
-                None => c,
+    let make = move |s: &cdpr_proto::scenario::Scenario| -> Option<Box<dyn AvoidanceController>> {
+        let c: Option<Box<dyn AvoidanceController>> = match controller {
+            EvalController::Sac => {
+                let p = SacPolicy::from_bytes(&model_bytes, &model)
+                    .expect("the same bytes were loaded and checked above");
+                Some(Box::new(SacController::new(p, s.params.robot.v_max_mps)))
             }
+            EvalController::Apf => cdpr_closed_loop::avoidance(ControllerKind::Apf, s),
+            EvalController::Ttc => None,
+            EvalController::Detour => Some(Box::new(Detour::new(detour.clone(), &s.params.robot))),
         };
+        match lead {
+            Some(l) => c.map(|c| Box::new(WithLead::new(c, l)) as Box<dyn AvoidanceController>),
+            None => c,
+        }
+    };
     let label = format!("eval {name} in the coordinator");
     let mut bar = progress_bar(&label);
     let progress = args.progress;
-    Ok(evaluate_in_coordinator(
-        name,
-        &mut make,
-        &DeployConfig::default(),
-        &env_cfg,
-        args.episodes,
-        args.seed,
-        |d, t| {
-            if progress {
-                bar(d, t)
-            }
-        },
-    )?)
+    let eval = coordinator_eval(args, env_cfg);
+    Ok(evaluate_in_coordinator(name, &make, &eval, |d, t| {
+        if progress {
+            bar(d, t)
+        }
+    })?)
+}
+
+/// What `cdpr eval --in-coordinator` runs, for the training episodes' obstacles `env`.
+fn coordinator_eval(args: &EvalArgs, env: EnvConfig) -> CoordinatorEval {
+    CoordinatorEval {
+        deploy: DeployConfig::default(),
+        env,
+        mix: args.mix,
+        shield: args.shield,
+        n: args.episodes,
+        seed: args.seed,
+        threads: args.threads,
+    }
+}
+
+/// `cdpr eval --in-coordinator --failures DIR`: each failed scenario as a scenario file.
+pub fn write_failures(args: &EvalArgs, outcomes: &[ScenarioOutcome], dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut env = EnvConfig::default();
+    if args.controller == EvalController::Sac {
+        env = env_config_of(&SacPolicy::load(&args.model)?)?;
+    }
+    let eval = coordinator_eval(args, env);
+    for o in outcomes.iter().filter(|o| !o.success()) {
+        let text = cdpr_train::deploy::evaluation_scenario_text(&eval, o.index)?;
+        let path = dir.join(format!("failed-{}.toml", o.index));
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
 }
 
 /// The detour planner's settings from a TOML file (`DetourConfig`), or its defaults.
@@ -227,6 +253,7 @@ pub fn eval(args: &EvalArgs) -> Result<(EvalReport, Vec<EpisodeStats>)> {
     if args.nominal {
         env_cfg = env_cfg.nominal();
     }
+    env_cfg.shield = args.shield;
     let label = format!("eval {}", ctrl.name());
     let mut bar = progress_bar(&label);
     let progress = args.progress;
@@ -258,6 +285,9 @@ mod tests {
             seed: 1,
             nominal: false,
             obstacle_lead_s: lead,
+            shield: true,
+            mix: cdpr_train::deploy::ScenarioMix::Paper,
+            threads: 1,
             progress: false,
         };
         Ok(eval_in_coordinator(&args)?.1.len())
@@ -288,6 +318,9 @@ mod tests {
             seed: 1,
             nominal: false,
             obstacle_lead_s: Some(lead),
+            shield: true,
+            mix: cdpr_train::deploy::ScenarioMix::Paper,
+            threads: 1,
             progress: false,
         };
         for c in [

@@ -19,7 +19,7 @@ use anyhow::{Context, Result, bail};
 use cdpr_closed_loop::InProcessRun;
 use cdpr_coordinator::CycleOutput;
 use cdpr_coordinator::avoidance::AvoidanceController;
-use cdpr_net::Clock;
+use cdpr_net::{Clock, Switch};
 use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::Progress;
 use clap::Parser;
@@ -89,6 +89,7 @@ fn main() -> Result<()> {
             controller,
             model,
             detour_config,
+            shield,
             obstacle_lead_s,
             summary,
             plot,
@@ -105,6 +106,7 @@ fn main() -> Result<()> {
                     &scenario,
                     clock,
                     controller,
+                    shield,
                     &model,
                     summary.as_deref(),
                     plot.as_deref(),
@@ -122,7 +124,7 @@ fn main() -> Result<()> {
                     controller.eval_kind(),
                 )?);
             }
-            let out = run_in_process(&scenario, avoidance, keep_trace, !quiet)?;
+            let out = run_in_process(&scenario, avoidance, shield.is_on(), keep_trace, !quiet)?;
             if let Some(p) = &trace {
                 write(
                     p,
@@ -161,6 +163,7 @@ fn main() -> Result<()> {
                 &scenario,
                 Clock::Realtime,
                 ControllerArg::Sac,
+                Switch::On,
                 Path::new(DEFAULT_MODEL),
                 None,
                 Some(&plot),
@@ -221,6 +224,10 @@ fn main() -> Result<()> {
             nominal,
             obstacle_lead_s,
             in_coordinator,
+            mix,
+            shield,
+            threads,
+            failures,
             per_episode,
             quiet,
         } => {
@@ -238,10 +245,17 @@ fn main() -> Result<()> {
                 seed,
                 nominal,
                 obstacle_lead_s,
+                shield: shield.is_on(),
+                mix: mix.mix(),
+                threads: threads
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
                 progress: !quiet,
             };
             let (text, each) = if in_coordinator {
                 let (report, each) = learn::eval_in_coordinator(&args)?;
+                if let Some(dir) = &failures {
+                    learn::write_failures(&args, &each, dir)?;
+                }
                 (
                     serde_json::to_string_pretty(&report)?,
                     serde_json::to_string(&each)?,
@@ -303,6 +317,7 @@ fn main() -> Result<()> {
         }
         Command::Bench {
             scenario,
+            shield_scenario,
             network_s,
             network_only,
         } => {
@@ -311,7 +326,7 @@ fn main() -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&net)?);
                 Ok(())
             } else {
-                cdpr::bench::bench(&scenario, network_s)
+                cdpr::bench::bench(&scenario, &shield_scenario, network_s)
             }
         }
         Command::ZenohPong {
@@ -334,6 +349,11 @@ fn telemetry_line(t_s: f64, c: &CycleOutput) -> String {
         "v_ttc": v(&c.ttc.v_mps),
         "v_oac": v(&c.v_oac),
         "commands": v(&c.commands),
+        "fused": v(&c.fused),
+        "shield": c.shield.status,
+        "shield_correction_mps": c.shield.max_correction_mps,
+        "shield_worst_slack_m": if c.shield.worst_slack_m.is_finite() { Some(c.shield.worst_slack_m) } else { None },
+        "shield_solve_us": c.shield.solve_us,
         "ttc_status": c.ttc.status,
         "ttc_taut_residual_m": c.ttc.taut_residual_m,
         "ttc_reseeded": c.ttc.reseeded,
@@ -350,6 +370,7 @@ fn run_distributed(
     scenario_path: &Path,
     clock: Clock,
     controller: ControllerArg,
+    shield: Switch,
     model: &Path,
     summary_path: Option<&Path>,
     plot: Option<&Path>,
@@ -368,6 +389,7 @@ fn run_distributed(
         controller,
         model,
         trace: plot.is_some() || trace_path.is_some(),
+        shield,
     })?;
     eprintln!(
         "distributed run: 6 processes, key prefix {}, sim listening on {}",
@@ -414,23 +436,30 @@ fn write(path: &Path, text: &str) -> Result<()> {
 fn run_in_process(
     scenario: &Scenario,
     avoidance: Option<Box<dyn AvoidanceController>>,
+    shield: bool,
     keep_trace: bool,
     progress: bool,
 ) -> Result<InProcessRun> {
     let wall = Instant::now();
-    let run = cdpr_closed_loop::run_with(scenario, avoidance, keep_trace, |p: &Progress| {
-        if progress {
-            eprint!(
-                "\r[{}] {:>5.1} / {:.1} s simulated, {:.1} s wall, tracking error {:.3} m, contact periods {}   ",
-                scenario.name,
-                p.t_s,
-                p.duration_s,
-                wall.elapsed().as_secs_f64(),
-                p.tracking_error_m,
-                p.collisions
-            );
-        }
-    })?;
+    let run = cdpr_closed_loop::run_with_shield(
+        scenario,
+        avoidance,
+        shield,
+        keep_trace,
+        |p: &Progress| {
+            if progress {
+                eprint!(
+                    "\r[{}] {:>5.1} / {:.1} s simulated, {:.1} s wall, tracking error {:.3} m, contact periods {}   ",
+                    scenario.name,
+                    p.t_s,
+                    p.duration_s,
+                    wall.elapsed().as_secs_f64(),
+                    p.tracking_error_m,
+                    p.collisions
+                );
+            }
+        },
+    )?;
     if progress {
         eprintln!();
     }

@@ -43,6 +43,7 @@ pub fn distributed_latency(scenario: &Path, seconds: f64) -> Result<LatencySampl
         controller: "apf",
         model: std::path::Path::new(crate::learn::DEFAULT_MODEL),
         trace: false,
+        shield: cdpr_net::Switch::On,
     })?;
     let status = fleet.wait_for_sim()?;
     fleet.shutdown();

@@ -57,6 +57,10 @@ fn run_writes_summary_plot_trace_and_telemetry() {
         "mp_passed_over_obstacle",
         "slack_cable_periods",
         "ttc_infeasible_periods",
+        "shield_active_periods",
+        "shield_infeasible_periods",
+        "shield_max_correction_mps",
+        "shield_mean_correction_mps",
     ] {
         assert!(summary.get(key).is_some(), "summary lacks {key}");
     }
@@ -91,7 +95,14 @@ fn bench_prints_the_timing_figures() {
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    for k in ["ttc_solve_us", "coordinator_cycle_us"] {
+    assert!(v["shield_solved_periods"].as_u64().unwrap() > 0, "{v}");
+    for k in [
+        "ttc_solve_us",
+        "coordinator_cycle_us",
+        "shield_solve_us",
+        "shield_pass_us",
+        "coordinator_cycle_with_shield_us",
+    ] {
         assert!(v[k]["p50"].as_f64().unwrap() > 0.0);
         assert!(v[k]["p99"].as_f64().unwrap() >= v[k]["p50"].as_f64().unwrap());
     }

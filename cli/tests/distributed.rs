@@ -158,6 +158,7 @@ fn moving_fleet() -> Fleet {
         controller: "ttc",
         model: std::path::Path::new(cdpr::learn::DEFAULT_MODEL),
         trace: false,
+        shield: cdpr_net::Switch::On,
     })
     .unwrap();
     let start = Instant::now();

@@ -8,7 +8,7 @@
 
 use cdpr_proto::scenario::Scenario;
 use cdpr_sim::SimError;
-use cdpr_sim::run::{Control, Progress, Recorder, Summary, run_scenario};
+use cdpr_sim::run::{Control, Progress, Recorder, ShieldReport, Summary, run_scenario};
 
 use cdpr_base_agent::{AgentConfig, AgentCore};
 use cdpr_proto::NUM_BASES;
@@ -16,6 +16,7 @@ use cdpr_proto::keys::Role;
 use cdpr_proto::msg::{BaseCommand, SCHEMA_VERSION};
 
 use cdpr_coordinator::avoidance::AvoidanceController;
+use cdpr_coordinator::shield::ShieldStatus;
 use cdpr_coordinator::ttc::TtcStatus;
 use cdpr_coordinator::{ControllerKind, Coordinator, CycleOutput};
 
@@ -66,14 +67,27 @@ pub fn run(
     run_with(scenario, avoidance(kind, scenario), keep_trace, progress)
 }
 
-/// Runs a scenario with sim and coordinator in this process, with any avoidance controller.
+/// Runs a scenario with sim and coordinator in this process, with any avoidance controller
+/// and the safety shield on.
 pub fn run_with(
     scenario: &Scenario,
     avoidance: Option<Box<dyn AvoidanceController>>,
     keep_trace: bool,
     progress: impl FnMut(&Progress),
 ) -> Result<InProcessRun, SimError> {
-    let mut coord = Coordinator::for_scenario_with(scenario, avoidance);
+    run_with_shield(scenario, avoidance, true, keep_trace, progress)
+}
+
+/// Runs a scenario with sim and coordinator in this process, with any avoidance controller,
+/// the safety shield on or off.
+pub fn run_with_shield(
+    scenario: &Scenario,
+    avoidance: Option<Box<dyn AvoidanceController>>,
+    shield: bool,
+    keep_trace: bool,
+    progress: impl FnMut(&Progress),
+) -> Result<InProcessRun, SimError> {
+    let mut coord = Coordinator::for_scenario_with(scenario, avoidance).with_shield(shield);
     let name = coord.controller_name().to_string();
     let mut cycles = Vec::new();
     let period = scenario.params.sim.control_period_s;
@@ -116,6 +130,11 @@ pub fn run_with(
                 commands,
                 target: out.target.p,
                 ttc_infeasible: out.ttc.status == TtcStatus::Infeasible,
+                shield: ShieldReport {
+                    acted: out.shield.status.acted(),
+                    infeasible: out.shield.status == ShieldStatus::Infeasible,
+                    correction_mps: out.shield.max_correction_mps,
+                },
             }
         },
         keep_trace,

@@ -48,6 +48,9 @@ struct Cli {
     /// How long a command stays valid, in control periods.
     #[arg(long, default_value_t = 2.0)]
     validity_periods: f64,
+    /// The safety shield on the fused command (`cdpr_coordinator::shield`).
+    #[arg(long, value_enum, default_value_t = cdpr_net::Switch::On)]
+    shield: cdpr_net::Switch,
 }
 
 /// The coordinator's state handling: states arrive in a Zenoh callback (the cycle runs and the
@@ -134,6 +137,8 @@ impl Node {
                     v_ttc_mps: out.ttc.v_mps,
                     v_oac_mps: out.v_oac,
                     commands_mps: out.commands,
+                    shield_correction_mps: std::array::from_fn(|i| out.commands[i] - out.fused[i]),
+                    shield: out.shield.status.name().to_string(),
                     ttc_status: format!("{:?}", out.ttc.status).to_lowercase(),
                     holding: None,
                     cycle_us: out.cycle_us,
@@ -152,6 +157,8 @@ impl Node {
                     v_ttc_mps: [DVec2::ZERO; NUM_BASES],
                     v_oac_mps: [DVec2::ZERO; NUM_BASES],
                     commands_mps: [DVec2::ZERO; NUM_BASES],
+                    shield_correction_mps: [DVec2::ZERO; NUM_BASES],
+                    shield: "holding".into(),
                     ttc_status: "holding".into(),
                     holding: Some(why),
                     cycle_us: 0.0,
@@ -219,7 +226,7 @@ async fn run(cli: Cli) -> Result<()> {
         cmd_pubs.push(cdpr_net::publisher(&session, keys.command(id)).await?);
     }
     let node = Arc::new(Mutex::new(Node {
-        coord: Coordinator::for_scenario_with(&scenario, avoidance),
+        coord: Coordinator::for_scenario_with(&scenario, avoidance).with_shield(cli.shield.is_on()),
         cmd_pubs,
         telemetry_pub: cdpr_net::publisher(&session, keys.telemetry()).await?,
         alive: BTreeSet::new(),

@@ -2,14 +2,23 @@
 //!
 //! ```text
 //! snapshot ─► target (progress + reset) ─► TTC (eq. 15-17) ──────────────┐
-//!          └► OAC state (28) ─► avoidance controller ─► fusion (eq. 13-14) ─► v*_i
+//!          ├► obstacle estimates ─► attention ─► OAC state (28) ─► avoidance ─► fusion (eq. 13-14)
+//!          │                                                                       │ v*_i
+//!          └──────────────────────────────────────────────────────────► shield ─► u_i
 //! ```
+//!
+//! Every obstacle in view gets a constant-velocity Kalman filter (`cdpr_oac::estimate`), by id.
+//! The OAC's state shows the obstacle of smallest time to contact (`cdpr_oac::attention`), led
+//! as the controller asks; the fusion weight is that of the nearest obstacle; the safety shield
+//! ([`crate::shield`]) guards the fused command against all of them.
 
 use std::time::Instant;
 
-use cdpr_oac::lead::ObstacleLead;
+use cdpr_oac::attention::attend;
+use cdpr_oac::estimate::ObstacleTracker;
+use cdpr_oac::lead::lead_by;
 use cdpr_oac::over::OverChoice;
-use cdpr_oac::{ACTION_DIM, build_state, nearest_obstacle};
+use cdpr_oac::{ACTION_DIM, build_state};
 use cdpr_proto::frames::{clamp_norm, to_mp_frame};
 use cdpr_proto::msg::StateSnapshot;
 use cdpr_proto::scenario::Scenario;
@@ -18,6 +27,7 @@ use glam::DVec2;
 
 use crate::avoidance::{AvoidanceController, to_action};
 use crate::fusion;
+use crate::shield::{MovingObstacle, Shield, ShieldOutput};
 use crate::target::{Target, TargetConfig, TargetTracker};
 use crate::ttc::{Ttc, TtcConfig, TtcOutput, TtcStatus};
 
@@ -27,8 +37,14 @@ pub const REFERENCE_FOLLOWS_ABOVE_ALPHA: f64 = 0.5;
 /// What one period produced, for commands and telemetry.
 #[derive(Debug, Clone, Copy)]
 pub struct CycleOutput {
-    /// Fused, saturated velocity command per base, m/s.
+    /// The velocity command per base that goes out, m/s: the fused command through the shield.
     pub commands: [DVec2; NUM_BASES],
+    /// The fused, saturated command of eq. 13 before the shield, m/s.
+    pub fused: [DVec2; NUM_BASES],
+    /// What the shield did (status `off` when it is switched off).
+    pub shield: ShieldOutput,
+    /// Index in the snapshot's obstacles of the one the OAC's state showed.
+    pub attended: Option<usize>,
     /// The target tracked this period.
     pub target: Target,
     /// Fusion weight of the OAC (0 without an avoidance controller or an obstacle).
@@ -48,8 +64,14 @@ pub struct Coordinator {
     target: TargetTracker,
     avoidance: Option<Box<dyn AvoidanceController>>,
     prev_action: [f64; ACTION_DIM],
-    /// The obstacle's velocity from the snapshots, for the lead the avoidance controller asks for.
-    lead: ObstacleLead,
+    /// Every obstacle's motion estimate, by id: for the lead, the attention and the shield.
+    tracker: ObstacleTracker,
+    /// The lead the avoidance controller asks for, s.
+    lead_s: f64,
+    /// The safety shield (`None`: switched off).
+    shield: Option<Shield>,
+    /// The commands that went out last period (the formation's velocity), m/s.
+    prev_commands: [DVec2; NUM_BASES],
     /// The choice of passing over, for an avoidance controller trained with it.
     over: Option<OverChoice>,
 }
@@ -79,7 +101,12 @@ impl Coordinator {
         target: TargetTracker,
         avoidance: Option<Box<dyn AvoidanceController>>,
     ) -> Self {
-        let lead = ObstacleLead::new(avoidance.as_ref().map_or(0.0, |a| a.obstacle_lead_s()));
+        let lead_s = avoidance.as_ref().map_or(0.0, |a| a.obstacle_lead_s());
+        let lead_s = if lead_s.is_finite() {
+            lead_s.max(0.0)
+        } else {
+            0.0
+        };
         let over = avoidance
             .as_ref()
             .and_then(|a| a.over_choice())
@@ -90,9 +117,38 @@ impl Coordinator {
             target,
             avoidance,
             prev_action: [0.0; ACTION_DIM],
-            lead,
+            tracker: ObstacleTracker::new(&params.estimator),
+            lead_s,
+            shield: Some(Shield::new(
+                &params.shield,
+                &params.robot,
+                params.sim.control_period_s,
+            )),
+            prev_commands: [DVec2::ZERO; NUM_BASES],
             over,
         }
+    }
+
+    /// Switches the safety shield on (the default) or off.
+    pub fn with_shield(mut self, on: bool) -> Self {
+        self.shield = on.then(|| {
+            Shield::new(
+                &self.params.shield,
+                &self.params.robot,
+                self.params.sim.control_period_s,
+            )
+        });
+        self
+    }
+
+    /// Whether the safety shield is on.
+    pub fn shield_on(&self) -> bool {
+        self.shield.is_some()
+    }
+
+    /// The obstacles' motion estimates.
+    pub fn tracker(&self) -> &ObstacleTracker {
+        &self.tracker
     }
 
     /// Name of the controller combination (`ttc`, or the avoidance controller's name).
@@ -117,7 +173,12 @@ impl Coordinator {
             &[]
         };
         let target = self.target.advance(dt, snap.mp, reset_by);
-        let obstacle = nearest_obstacle(snap);
+        self.tracker.observe(snap.t_s, &snap.obstacles);
+        let v_formation = self.prev_commands.iter().sum::<DVec2>() / NUM_BASES as f64;
+        let attended = attend(snap.mp, v_formation, &snap.obstacles, |id| {
+            self.tracker.velocity(id)
+        });
+        let obstacle = attended.map(|i| &snap.obstacles[i]);
         let oac_target = if self
             .avoidance
             .as_ref()
@@ -140,17 +201,18 @@ impl Coordinator {
             target.p
         };
         // The avoidance controller sees the obstacle led as it was trained (usually not at all);
-        // the fusion weighs the obstacle where it is.
-        let led = obstacle.map(|o| {
-            self.lead.observe(snap.t_s, o);
-            self.lead.led(o)
-        });
+        // the fusion weighs the obstacles where they are, the nearest one deciding.
+        let led = obstacle.map(|o| lead_by(o, self.tracker.velocity(o.id), self.lead_s));
         let state = build_state(snap, oac_target, &self.prev_action, led.as_ref());
-        let alpha = match (&self.avoidance, obstacle) {
-            (Some(_), Some(o)) => {
-                fusion::alpha(to_mp_frame(o.p, snap.mp), o.diameter_m, &self.params.fusion)
-            }
-            _ => 0.0,
+        let alpha = match &self.avoidance {
+            Some(_) => snap
+                .obstacles
+                .iter()
+                .map(|o| {
+                    fusion::alpha(to_mp_frame(o.p, snap.mp), o.diameter_m, &self.params.fusion)
+                })
+                .fold(0.0, f64::max),
+            None => 0.0,
         };
         // While the avoidance controller dominates, the TTC's reference follows the measured
         // bases instead of pulling them back to where the TTC alone would have them.
@@ -169,9 +231,28 @@ impl Coordinator {
         // An infeasible TTC step holds still: its velocities are zero already.
         debug_assert!(ttc.status != TtcStatus::Infeasible || ttc.v_mps == [DVec2::ZERO; NUM_BASES]);
         let v_max = self.params.robot.v_max_mps;
-        let commands = fusion::fuse(alpha, &v_oac, &ttc.v_mps).map(|v| clamp_norm(v, v_max));
+        let fused = fusion::fuse(alpha, &v_oac, &ttc.v_mps).map(|v| clamp_norm(v, v_max));
+        let shield = match &mut self.shield {
+            Some(shield) => {
+                let moving: Vec<MovingObstacle> = snap
+                    .obstacles
+                    .iter()
+                    .map(|o| MovingObstacle {
+                        obstacle: *o,
+                        v: self.tracker.velocity(o.id),
+                    })
+                    .collect();
+                shield.filter(&snap.bases, snap.mp, &moving, &fused)
+            }
+            None => ShieldOutput::off(fused),
+        };
+        let commands = shield.commands;
+        self.prev_commands = commands;
         CycleOutput {
             commands,
+            fused,
+            shield,
+            attended,
             target,
             alpha,
             ttc,
@@ -332,9 +413,10 @@ mod tests {
             "{measured}"
         );
         let (led, alpha_led) = after_a_walk(0.5);
-        // 0.1 m/s for 0.5 s ahead: 5 cm further along its way, nowhere else.
+        // 0.1 m/s for 0.5 s ahead: 5 cm further along its way, nowhere else (the filter has
+        // all but converged after 0.6 s).
         assert!(
-            (led - measured - DVec3::new(0.0, 0.05, 0.0)).length() < 1e-9,
+            (led - measured - DVec3::new(0.0, 0.05, 0.0)).length() < 1e-3,
             "{led}"
         );
         assert_eq!(alpha, alpha_led);

@@ -7,6 +7,7 @@
 //! - [`target`]: the target along the trajectory, and the target reset of Section III-A.
 //! - [`avoidance`]: the controller interface and the artificial potential field.
 //! - [`fusion`]: eq. 13-14.
+//! - [`shield`]: the safety filter every command goes through (a control barrier function QP).
 //! - [`coordinator`]: one control period, all of the above.
 //!
 //! The controller's model (the OAC state, the lead, the choice of passing over) is `cdpr-oac`;
@@ -16,6 +17,7 @@
 pub mod avoidance;
 pub mod coordinator;
 pub mod fusion;
+pub mod shield;
 pub mod target;
 pub mod ttc;
 

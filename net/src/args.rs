@@ -34,3 +34,28 @@ impl NetArgs {
         Ok(net)
     }
 }
+
+/// An on/off switch on the command line (`--shield on|off`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Switch {
+    /// Switched on.
+    #[default]
+    On,
+    /// Switched off.
+    Off,
+}
+
+impl Switch {
+    /// Whether it is on.
+    pub fn is_on(self) -> bool {
+        self == Switch::On
+    }
+
+    /// The name on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Switch::On => "on",
+            Switch::Off => "off",
+        }
+    }
+}

@@ -20,7 +20,7 @@ pub mod publish;
 pub mod runtime;
 pub mod subscribe;
 
-pub use args::NetArgs;
+pub use args::{NetArgs, Switch};
 pub use clock::{Clock, now_s};
 pub use config::{Mode, NetConfig, TlsFiles};
 pub use error::{NetError, Result};

@@ -24,6 +24,14 @@ pub fn obstacle(x: f64, y: f64, d: f64, h: f64) -> ObstacleState {
     }
 }
 
+/// Obstacle `id`, 0.3 m across and 0.5 m high, standing at `(x, y)`.
+pub fn obstacle_at(id: u32, x: f64, y: f64) -> ObstacleState {
+    ObstacleState {
+        id,
+        ..obstacle(x, y, 0.3, 0.5)
+    }
+}
+
 /// A snapshot of the MP at (1, 2, [`Z_M`]) with these bases and obstacles.
 pub fn snapshot(bases: [DVec3; 4], obstacles: Vec<ObstacleState>) -> StateSnapshot {
     StateSnapshot {

@@ -302,6 +302,12 @@ pub struct Telemetry {
     pub v_oac_mps: [DVec2; NUM_BASES],
     /// Commands sent, m/s, per base.
     pub commands_mps: [DVec2; NUM_BASES],
+    /// The safety shield's correction (command sent minus the fused command), m/s, per base.
+    #[serde(default)]
+    pub shield_correction_mps: [DVec2; NUM_BASES],
+    /// What the shield did (`off`, `pass`, `corrected`, `infeasible`).
+    #[serde(default)]
+    pub shield: String,
     /// TTC status (`solved`, `restoring`, `infeasible`).
     pub ttc_status: String,
     /// Why the coordinator holds still, if it does.

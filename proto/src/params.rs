@@ -345,6 +345,145 @@ impl SimParams {
     }
 }
 
+/// The motion estimate of each obstacle: a constant-velocity Kalman filter on its horizontal
+/// position (`cdpr_oac::estimate`), one per obstacle id.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EstimatorParams {
+    /// Standard deviation of one position measurement, m (motion capture's noise).
+    pub position_noise_m: f64,
+    /// Standard deviation of the white acceleration that drives the model, m/s^2: how
+    /// quickly the estimate believes that an obstacle starts, stops or turns.
+    pub accel_noise_mps2: f64,
+    /// A measurement whose innovation exceeds this many standard deviations is refused; after
+    /// [`EstimatorParams::restart_after`] refusals in a row the track starts afresh there.
+    pub gate_sigma: f64,
+    /// Refusals in a row after which a track restarts at the measurement (a teleported or
+    /// re-identified obstacle).
+    pub restart_after: u32,
+    /// An obstacle not measured for this long is forgotten, s.
+    pub forget_after_s: f64,
+    /// Estimated speeds are clamped to this, m/s (a faster one is a measurement error).
+    pub max_speed_mps: f64,
+    /// A position repeated exactly is a held frame of the motion capture (a dropout), not a
+    /// measurement, up to this many in a row.
+    pub held_frames_as_dropout: u32,
+}
+
+impl Default for EstimatorParams {
+    fn default() -> Self {
+        Self {
+            position_noise_m: 0.003,
+            accel_noise_mps2: 3.0,
+            gate_sigma: 6.0,
+            restart_after: 5,
+            forget_after_s: 0.5,
+            max_speed_mps: 1.0,
+            held_frames_as_dropout: 2,
+        }
+    }
+}
+
+impl EstimatorParams {
+    /// Checks ranges; the error names the field.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{prefix}{name}");
+        check_positive(&f("position_noise_m"), self.position_noise_m)?;
+        check_positive(&f("accel_noise_mps2"), self.accel_noise_mps2)?;
+        check_positive(&f("gate_sigma"), self.gate_sigma)?;
+        check_positive(&f("forget_after_s"), self.forget_after_s)?;
+        check_positive(&f("max_speed_mps"), self.max_speed_mps)?;
+        if self.restart_after == 0 {
+            return Err(ConfigError::invalid(
+                f("restart_after"),
+                self.restart_after,
+                "must be at least 1",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The safety shield on the fused command (`cdpr_coordinator::shield`): a discrete-time control
+/// barrier function over a short horizon, solved as a QP each period.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ShieldParams {
+    /// Clearance every base, cable and the MP keep to every obstacle, m.
+    pub obstacle_margin_m: f64,
+    /// Clearance between two base boxes, m.
+    pub base_margin_m: f64,
+    /// Look-ahead of the barrier, s: the obstacles move at their estimated velocities and the
+    /// bases at the command over it.
+    pub horizon_s: f64,
+    /// Instants of the horizon the barrier is checked at (evenly spread, the last at
+    /// `horizon_s`).
+    pub horizon_points: u32,
+    /// Decay rate of the barrier per control period, in (0, 1]: `h_(k+1) >= (1 - gamma) h_k`.
+    pub gamma: f64,
+    /// Largest horizontal distance of an anchor from the MP, m (cable reach with a margin).
+    pub reach_max_m: f64,
+    /// Smallest horizontal distance of an anchor from the MP, m (keeps the MP off the bars).
+    pub reach_min_m: f64,
+    /// Obstacle pairs whose clearance is above this at every instant of the horizon are left
+    /// out of the program, m.
+    pub activation_m: f64,
+    /// Largest number of linear constraints in the program; the tightest are kept.
+    pub max_constraints: u32,
+}
+
+impl Default for ShieldParams {
+    fn default() -> Self {
+        Self {
+            obstacle_margin_m: 0.06,
+            base_margin_m: 0.01,
+            horizon_s: 1.5,
+            horizon_points: 6,
+            gamma: 0.2,
+            reach_max_m: 0.62,
+            reach_min_m: 0.12,
+            activation_m: 0.25,
+            max_constraints: 32,
+        }
+    }
+}
+
+impl ShieldParams {
+    /// Checks ranges and relations; the error names the field.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{prefix}{name}");
+        check_non_negative(&f("obstacle_margin_m"), self.obstacle_margin_m)?;
+        check_non_negative(&f("base_margin_m"), self.base_margin_m)?;
+        check_positive(&f("horizon_s"), self.horizon_s)?;
+        check_range(&f("gamma"), self.gamma, 1e-6, 1.0)?;
+        check_positive(&f("reach_max_m"), self.reach_max_m)?;
+        check_non_negative(&f("reach_min_m"), self.reach_min_m)?;
+        check_positive(&f("activation_m"), self.activation_m)?;
+        if self.horizon_points == 0 || self.horizon_points > 50 {
+            return Err(ConfigError::invalid(
+                f("horizon_points"),
+                self.horizon_points,
+                "must lie in [1, 50]",
+            ));
+        }
+        if self.max_constraints < 8 || self.max_constraints > 1000 {
+            return Err(ConfigError::invalid(
+                f("max_constraints"),
+                self.max_constraints,
+                "must lie in [8, 1000]",
+            ));
+        }
+        if self.reach_min_m >= self.reach_max_m {
+            return Err(ConfigError::invalid(
+                f("reach_min_m"),
+                self.reach_min_m,
+                format!("must be below reach_max_m = {}", self.reach_max_m),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// All parameters of one CDPR, grouped as in the paper.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -359,6 +498,10 @@ pub struct Params {
     pub reward: RewardParams,
     /// Simulator numerics.
     pub sim: SimParams,
+    /// Obstacle motion estimates.
+    pub estimator: EstimatorParams,
+    /// Safety shield.
+    pub shield: ShieldParams,
 }
 
 impl Params {
@@ -369,6 +512,15 @@ impl Params {
         self.fusion.validate("fusion.")?;
         self.reward.validate("reward.")?;
         self.sim.validate("sim.")?;
+        self.estimator.validate("estimator.")?;
+        self.shield.validate("shield.")?;
+        if self.shield.reach_max_m >= self.robot.cable_length_m {
+            return Err(ConfigError::invalid(
+                "shield.reach_max_m",
+                self.shield.reach_max_m,
+                "must be below robot.cable_length_m",
+            ));
+        }
         if self.ttc.max_pair_distance_m >= 2.0 * self.robot.cable_length_m {
             return Err(ConfigError::invalid(
                 "ttc.max_pair_distance_m",

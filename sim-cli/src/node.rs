@@ -200,6 +200,15 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                         && let Ok(t) = cdpr_proto::msg::Telemetry::from_json(&s.payload().to_bytes())
                     {
                         rec.ttc_infeasible_periods += (t.ttc_status == "infeasible") as u64;
+                        rec.record_shield(&cdpr_sim::run::ShieldReport {
+                            acted: t.shield == "corrected" || t.shield == "infeasible",
+                            infeasible: t.shield == "infeasible",
+                            correction_mps: t
+                                .shield_correction_mps
+                                .iter()
+                                .map(|v| v.length())
+                                .fold(0.0, f64::max),
+                        });
                         if t.target.is_finite() {
                             target = t.target;
                         }

@@ -57,6 +57,29 @@ pub struct Summary {
     pub min_mp_height_m: f64,
     /// Control periods in which the tracking controller found no feasible step.
     pub ttc_infeasible_periods: u64,
+    /// Control periods in which the safety shield changed the command.
+    #[serde(default)]
+    pub shield_active_periods: u64,
+    /// Control periods in which no command satisfied every barrier of the shield.
+    #[serde(default)]
+    pub shield_infeasible_periods: u64,
+    /// Largest correction of one base's command by the shield, m/s.
+    #[serde(default)]
+    pub shield_max_correction_mps: f64,
+    /// Mean over the periods the shield acted of its largest per-base correction, m/s.
+    #[serde(default)]
+    pub shield_mean_correction_mps: f64,
+}
+
+/// What the safety shield did in one period, as the recorder counts it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ShieldReport {
+    /// It changed the command.
+    pub acted: bool,
+    /// No command satisfied every barrier.
+    pub infeasible: bool,
+    /// Largest per-base correction, m/s.
+    pub correction_mps: f64,
 }
 
 impl Summary {
@@ -95,6 +118,10 @@ pub struct Recorder {
     periods: u64,
     /// Periods in which the tracking controller reported no feasible step.
     pub ttc_infeasible_periods: u64,
+    shield_active: u64,
+    shield_infeasible: u64,
+    shield_max_correction: f64,
+    shield_sum_correction: f64,
     trace: Option<Vec<TracePoint>>,
 }
 
@@ -114,8 +141,22 @@ impl Recorder {
             min_height: f64::INFINITY,
             periods: 0,
             ttc_infeasible_periods: 0,
+            shield_active: 0,
+            shield_infeasible: 0,
+            shield_max_correction: 0.0,
+            shield_sum_correction: 0.0,
             trace: keep_trace.then(Vec::new),
         }
+    }
+
+    /// Counts what the safety shield did in one period.
+    pub fn record_shield(&mut self, r: &ShieldReport) {
+        if r.acted {
+            self.shield_active += 1;
+            self.shield_sum_correction += r.correction_mps;
+        }
+        self.shield_infeasible += r.infeasible as u64;
+        self.shield_max_correction = self.shield_max_correction.max(r.correction_mps);
     }
 
     /// Records the world after one period, with its collision report and the target it tracked.
@@ -187,6 +228,14 @@ impl Recorder {
             max_cable_stretch_m: self.max_stretch.max(0.0),
             min_mp_height_m: self.min_height,
             ttc_infeasible_periods: self.ttc_infeasible_periods,
+            shield_active_periods: self.shield_active,
+            shield_infeasible_periods: self.shield_infeasible,
+            shield_max_correction_mps: self.shield_max_correction,
+            shield_mean_correction_mps: if self.shield_active > 0 {
+                self.shield_sum_correction / self.shield_active as f64
+            } else {
+                0.0
+            },
         }
     }
 }
@@ -225,6 +274,7 @@ impl FormationFollower {
             commands: self.command(measured, t_s),
             target: self.target(t_s),
             ttc_infeasible: false,
+            shield: ShieldReport::default(),
         }
     }
 
@@ -264,6 +314,8 @@ pub struct Control {
     pub target: DVec3,
     /// Whether its tracking controller found no feasible step.
     pub ttc_infeasible: bool,
+    /// What its safety shield did.
+    pub shield: ShieldReport,
 }
 
 /// Runs a scenario in process: each period the controller sees the motion-capture snapshot and
@@ -291,6 +343,7 @@ where
         let rep = world.step(&control.commands)?;
         collisions += rep.collisions.is_some_and(|c| c.any_contact()) as u64;
         rec.ttc_infeasible_periods += control.ttc_infeasible as u64;
+        rec.record_shield(&control.shield);
         rec.record(&world, &rep, target);
         if (k + 1) % per_second == 0 || k + 1 == periods {
             progress(&Progress {

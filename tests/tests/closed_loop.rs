@@ -1,13 +1,16 @@
 //! The in-process closed loop (sim + coordinator) on shipped scenarios and on scenarios the
-//! shipped set does not list, with the numbers the control issue asks for.
+//! shipped set does not list, with the numbers the control issue asks for: each controller on
+//! its own, the safety shield off (`tests/shield.rs` tests what it adds).
 
-use cdpr_closed_loop::run;
+use cdpr_closed_loop::{avoidance, run_with_shield};
 use cdpr_coordinator::ControllerKind;
 use cdpr_sim::run::Summary;
 use cdpr_tests::{inline, offset_low, shipped};
 
 fn summary(s: &cdpr_proto::scenario::Scenario, kind: ControllerKind) -> Summary {
-    run(s, kind, false, |_| {}).unwrap().summary
+    run_with_shield(s, avoidance(kind, s), false, false, |_| {})
+        .unwrap()
+        .summary
 }
 
 #[test]
@@ -101,8 +104,8 @@ path = [{ t_s = 0.0, xy = [3.0, -1.0] }, { t_s = 20.0, xy = [3.0, -0.05] }]
 #[test]
 fn the_closed_loop_is_deterministic() {
     let s = shipped("low-obstacle");
-    let a = run(&s, ControllerKind::Apf, true, |_| {}).unwrap();
-    let b = run(&s, ControllerKind::Apf, true, |_| {}).unwrap();
+    let a = cdpr_closed_loop::run(&s, ControllerKind::Apf, true, |_| {}).unwrap();
+    let b = cdpr_closed_loop::run(&s, ControllerKind::Apf, true, |_| {}).unwrap();
     assert_eq!(a.summary, b.summary);
     assert_eq!(a.recorder.trace(), b.recorder.trace());
 }
@@ -122,7 +125,7 @@ fn with_teacher_config(
     cfg: cdpr_teacher::DetourConfig,
 ) -> Summary {
     let oac = cdpr_teacher::Detour::new(cfg, &sc.params.robot);
-    cdpr_closed_loop::run_with(sc, Some(Box::new(oac)), false, |_| {})
+    run_with_shield(sc, Some(Box::new(oac)), false, false, |_| {})
         .unwrap()
         .summary
 }

@@ -12,7 +12,7 @@ use cdpr_proto::params::Params;
 use cdpr_sim::run::Summary;
 use cdpr_tests::{inline, offset_low, shipped};
 use cdpr_train::TrainConfig;
-use cdpr_train::deploy::{DeployConfig, evaluate_in_coordinator};
+use cdpr_train::deploy::{CoordinatorEval, DeployConfig, ScenarioMix, evaluate_in_coordinator};
 use cdpr_train::env::EnvConfig;
 use cdpr_train::eval::{ApfController, PolicyController, evaluate};
 
@@ -178,28 +178,35 @@ path = [{ t_s = 0.0, xy = [-1.2, 1.6] }, { t_s = 6.0, xy = [-1.2, 1.6] }, { t_s 
 
 /// Twenty random scenarios like the paper's experiments (a straight path at 0.06 m/s, an
 /// obstacle of the training ranges that stops on it, half of them moving in first) through the
-/// full coordinator: the policy trained with rollouts inside the coordinator reaches the goal
-/// without contact in nearly all of them, clearly more often than the APF.
+/// full coordinator, the shield off (the learning's own figure): the policy trained with
+/// rollouts inside the coordinator reaches the goal without contact in nearly all of them,
+/// clearly more often than the APF.
 #[test]
 fn sac_avoids_random_obstacles_inside_the_coordinator() {
     let params = Params::default();
     let policy = SacPolicy::load(&model()).expect("models/oac.onnx loads");
     let env = env_config(&policy);
     let v_max = params.robot.v_max_mps;
-    let mut sac = |_: &cdpr_proto::scenario::Scenario| {
+    let sac = |_: &cdpr_proto::scenario::Scenario| {
         Some(
             Box::new(SacController::load(&model(), v_max).expect("model loads"))
                 as Box<dyn cdpr_coordinator::avoidance::AvoidanceController>,
         )
     };
-    let cfg = DeployConfig::default();
-    let (report, each) =
-        evaluate_in_coordinator("sac", &mut sac, &cfg, &env, 20, 20_261_215, |_, _| {}).unwrap();
+    let eval = CoordinatorEval {
+        deploy: DeployConfig::default(),
+        env,
+        mix: ScenarioMix::Paper,
+        shield: false,
+        n: 20,
+        seed: 20_261_215,
+        threads: 2,
+    };
+    let (report, each) = evaluate_in_coordinator("sac", &sac, &eval, |_, _| {}).unwrap();
     assert!(report.success_rate >= 0.9, "{report:#?} {each:#?}");
-    let mut apf =
+    let apf =
         |s: &cdpr_proto::scenario::Scenario| cdpr_closed_loop::avoidance(ControllerKind::Apf, s);
-    let (apf, _) =
-        evaluate_in_coordinator("apf", &mut apf, &cfg, &env, 20, 20_261_215, |_, _| {}).unwrap();
+    let (apf, _) = evaluate_in_coordinator("apf", &apf, &eval, |_, _| {}).unwrap();
     assert!(
         report.success_rate > apf.success_rate,
         "{report:#?} {apf:#?}"

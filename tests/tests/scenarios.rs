@@ -25,9 +25,12 @@ fn every_shipped_scenario_parses() {
         [
             "crossing",
             "curve",
+            "head-on",
             "high-obstacle",
             "low-obstacle",
-            "straight"
+            "pacing",
+            "straight",
+            "two-obstacles"
         ]
     );
 }

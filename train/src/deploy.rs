@@ -13,7 +13,7 @@
 use cdpr_oac::over::OverConfig;
 use std::sync::{Arc, Mutex};
 
-use cdpr_closed_loop::run_with;
+use cdpr_closed_loop::run_with_shield;
 use cdpr_coordinator::avoidance::{AvoidanceController, HeldDecision, to_action, velocities_of};
 use cdpr_oac::{ACTION_DIM, OacState, STATE_DIM};
 use cdpr_policy::PolicyWeights;
@@ -110,23 +110,67 @@ impl DeployConfig {
     }
 }
 
-/// A scenario like the paper's experiments with the training episodes' obstacles: a straight
-/// path from the origin in a random direction; a cylinder of the training ranges that stops at
-/// most `lateral_offset_m` off the path, half the time moving in from the side first (the
-/// training episodes' start offsets and speeds).
-///
-/// A configuration that gives no valid scenario (a speed of zero, say) is an error naming the
-/// field.
+/// Spacing along the path of the two obstacles of [`ScenarioMix::TwoObstacles`], centre to
+/// centre, m: more than the formation's length (0.7 m) plus two radii, so that it can close up
+/// between them.
+pub const TWO_OBSTACLES_SPACING_M: [f64; 2] = [1.1, 1.6];
+
+/// How much longer the path of [`ScenarioMix::TwoObstacles`] is than the paper's, m.
+pub const TWO_OBSTACLES_EXTRA_PATH_M: f64 = 1.5;
+
+/// The extra time of a [`ScenarioMix::NeverStops`] scenario, s: a formation that waits for the
+/// pacing obstacle to go by, once or twice, still has the paper's time to track the path.
+pub const NEVER_STOPS_EXTRA_S: f64 = 30.0;
+
+/// Which random scenarios [`random_scenario_of`] draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScenarioMix {
+    /// The paper's experiments with the training episodes' obstacle: one obstacle that stands
+    /// on the path or walks onto it and stops ([`random_scenario`]).
+    #[default]
+    Paper,
+    /// Two obstacles drawn the same way one after the other, 1.1-1.6 m apart, on a path
+    /// 1.5 m longer.
+    TwoObstacles,
+    /// One obstacle that never stops: it paces back and forth across the path, 0.8-1.5 m to
+    /// either side, at the training episodes' speeds (up to the bases' top speed); 30 s more
+    /// to reach the goal.
+    NeverStops,
+}
+
+impl ScenarioMix {
+    /// The kebab-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::TwoObstacles => "two-obstacles",
+            Self::NeverStops => "never-stops",
+        }
+    }
+}
+
+/// A random scenario like the paper's experiments: a straight path of `cfg.path_m` in a random
+/// heading at `cfg.speed_mps`, one obstacle as the training episodes draw it
+/// ([`ScenarioMix::Paper`]).
 pub fn random_scenario(
     cfg: &DeployConfig,
     env: &EnvConfig,
     rng: &mut ChaCha8Rng,
 ) -> Result<Scenario, ConfigError> {
-    cfg.validate()?;
-    let heading = rng.random_range(0.0..std::f64::consts::TAU);
-    let dir = DVec2::from_angle(heading);
+    random_scenario_of(cfg, env, ScenarioMix::Paper, rng)
+}
+
+/// One obstacle's `[[obstacles]]` entry, drawn as the training episodes draw it, `along` the
+/// path from its start.
+fn draw_obstacle(
+    cfg: &DeployConfig,
+    env: &EnvConfig,
+    rng: &mut ChaCha8Rng,
+    dir: DVec2,
+    along: Option<f64>,
+) -> (String, DVec2) {
     let side = dir.perp();
-    let end = dir * cfg.path_m;
     let d_o = uniform(rng, env.obstacle_diameter_m);
     let h_o = uniform(rng, env.obstacle_height_m);
     // Drawn only where asked for, so that the scenarios of a seed stay as they were without.
@@ -135,7 +179,8 @@ pub fn random_scenario(
     } else {
         h_o
     };
-    let along = uniform(rng, cfg.obstacle_along_m);
+    let drawn = uniform(rng, cfg.obstacle_along_m);
+    let along = along.unwrap_or(drawn);
     let lateral = rng.random_range(-env.lateral_offset_m..=env.lateral_offset_m);
     let stop = dir * along + side * lateral;
     let path = if rng.random_bool(env.moving_probability.clamp(0.0, 1.0)) {
@@ -159,7 +204,112 @@ pub fn random_scenario(
     } else {
         format!("{{ t_s = 0.0, xy = [{}, {}] }}", stop.x, stop.y)
     };
+    (
+        format!("[[obstacles]]\ndiameter_m = {d_o}\nheight_m = {h_o}\npath = [{path}]\n"),
+        stop,
+    )
+}
+
+/// A pacing obstacle's `[[obstacles]]` entry: across the path at `along`, between
+/// `offset` either side of it, at `speed`, for `duration_s`.
+fn pacing_obstacle(
+    env: &EnvConfig,
+    rng: &mut ChaCha8Rng,
+    dir: DVec2,
+    along: f64,
+    duration_s: f64,
+) -> String {
+    let side = dir.perp();
+    let d_o = uniform(rng, env.obstacle_diameter_m);
+    let h_o = uniform(rng, env.obstacle_height_m);
+    let offset = uniform(rng, [0.8, 1.5]);
+    let speed = uniform(rng, env.moving_speed_mps).max(1e-3);
+    let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+    // It starts anywhere on its beat.
+    let phase = rng.random_range(0.0..1.0);
+    let leg_s = 2.0 * offset / speed;
+    let centre = dir * along;
+    let end_of = |k: i64| centre + side * (sign * offset * if k % 2 == 0 { 1.0 } else { -1.0 });
+    let mut points = Vec::new();
+    let mut k = 0_i64;
+    let mut t = -phase * leg_s;
+    while t < duration_s + leg_s {
+        let p = end_of(k);
+        points.push(format!("{{ t_s = {t}, xy = [{}, {}] }}", p.x, p.y));
+        t += leg_s;
+        k += 1;
+    }
+    // A path starts at t = 0: clip the first leg there.
+    let first = end_of(0).lerp(end_of(1), phase);
+    points[0] = format!("{{ t_s = 0.0, xy = [{}, {}] }}", first.x, first.y);
+    format!(
+        "[[obstacles]]\ndiameter_m = {d_o}\nheight_m = {h_o}\npath = [{}]\n",
+        points.join(", ")
+    )
+}
+
+/// A random scenario of the given mix (see [`ScenarioMix`]). The paper's draws exactly as
+/// [`random_scenario`] always has, so that its figures stay comparable.
+pub fn random_scenario_of(
+    cfg: &DeployConfig,
+    env: &EnvConfig,
+    mix: ScenarioMix,
+    rng: &mut ChaCha8Rng,
+) -> Result<Scenario, ConfigError> {
+    let text = random_scenario_text(cfg, env, mix, rng)?;
+    Scenario::from_toml_str(&text, "<deploy rollout>")
+}
+
+/// Scenario `index` of an evaluation in the coordinator, as the TOML of a scenario file (for
+/// `cdpr run`: a failure reproduced at a desk).
+pub fn evaluation_scenario_text(
+    eval: &CoordinatorEval,
+    index: usize,
+) -> Result<String, ConfigError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(episode_seed(eval.seed, index as u64));
+    random_scenario_text(&eval.deploy, &eval.env, eval.mix, &mut rng)
+}
+
+/// The TOML text of [`random_scenario_of`].
+fn random_scenario_text(
+    cfg: &DeployConfig,
+    env: &EnvConfig,
+    mix: ScenarioMix,
+    rng: &mut ChaCha8Rng,
+) -> Result<String, ConfigError> {
+    cfg.validate()?;
+    let heading = rng.random_range(0.0..std::f64::consts::TAU);
+    let dir = DVec2::from_angle(heading);
+    // Two obstacles one after the other need room: the path grows by their spacing.
+    let path_m = match mix {
+        ScenarioMix::TwoObstacles => cfg.path_m + TWO_OBSTACLES_EXTRA_PATH_M,
+        _ => cfg.path_m,
+    };
+    let end = dir * path_m;
+    // An obstacle that never stops may make the formation wait for it: more time.
+    let spare_s = match mix {
+        ScenarioMix::NeverStops => NEVER_STOPS_EXTRA_S,
+        _ => 0.0,
+    };
+    let duration = path_m / cfg.speed_mps + 15.0 + spare_s;
+    let (mut obstacles, stop) = draw_obstacle(cfg, env, rng, dir, None);
     let seed: u32 = rng.random();
+    match mix {
+        ScenarioMix::Paper => {}
+        ScenarioMix::TwoObstacles => {
+            // The first where the paper's stands, within its first 0.6 m; the second 1.1-1.6 m
+            // further on: room for the formation to close up between them.
+            let [a, _] = cfg.obstacle_along_m;
+            let first = a + uniform(rng, [0.0, 0.6]);
+            let (first_entry, _) = draw_obstacle(cfg, env, rng, dir, Some(first));
+            let second = first + uniform(rng, TWO_OBSTACLES_SPACING_M);
+            obstacles = first_entry;
+            obstacles.push_str(&draw_obstacle(cfg, env, rng, dir, Some(second)).0);
+        }
+        ScenarioMix::NeverStops => {
+            obstacles = pacing_obstacle(env, rng, dir, stop.dot(dir), duration);
+        }
+    }
     let text = format!(
         r#"name = "deploy-rollout"
 duration_s = {duration}
@@ -169,20 +319,15 @@ mp_xy = [0.0, 0.0]
 [trajectory]
 waypoints = [[0.0, 0.0], [{ex}, {ey}]]
 speed_mps = {speed}
-[[obstacles]]
-diameter_m = {d_o}
-height_m = {h_o}
-path = [{path}]
-"#,
-        duration = cfg.path_m / cfg.speed_mps + 15.0,
+{obstacles}"#,
         ex = end.x,
         ey = end.y,
         speed = cfg.speed_mps,
     );
-    Scenario::from_toml_str(&text, "<deploy rollout>")
+    Ok(text)
 }
 
-/// Why an evaluation inside the coordinator stopped.
+/// Why a rollout or an evaluation in the coordinator could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum DeployError {
     /// The settings give no valid scenario.
@@ -269,7 +414,8 @@ pub fn rollout(
         label_within_m: cfg.label_within_m,
         out: out.clone(),
     };
-    let run = run_with(scenario, Some(Box::new(labeller)), false, |_| {})?;
+    // The policy's own deployment, as it was trained: the shield stays off.
+    let run = run_with_shield(scenario, Some(Box::new(labeller)), false, false, |_| {})?;
     let labels = std::mem::take(&mut *out.lock().unwrap_or_else(|p| p.into_inner()));
     Ok((labels, run.summary))
 }
@@ -279,7 +425,10 @@ pub fn rollout(
 pub struct ScenarioOutcome {
     /// Index of the scenario in the seed's stream.
     pub index: usize,
-    /// The obstacle's height, m.
+    /// Number of obstacles.
+    #[serde(default)]
+    pub obstacles: usize,
+    /// The first obstacle's height, m.
     pub obstacle_height_m: f64,
     /// When it stops, s (0: it stands from the start).
     pub obstacle_stops_at_s: f64,
@@ -287,10 +436,19 @@ pub struct ScenarioOutcome {
     pub contact_periods: u64,
     /// The MP ended within the goal tolerance of the path's end.
     pub reached_goal: bool,
-    /// The MP's track crossed the obstacle's footprint.
+    /// The MP's track crossed an obstacle's footprint.
     pub passed_over: bool,
     /// Distance of the MP to the path's end at the end, m.
     pub final_error_m: f64,
+    /// Periods in which the shield changed the command.
+    #[serde(default)]
+    pub shield_active_periods: u64,
+    /// Periods in which no command satisfied every barrier.
+    #[serde(default)]
+    pub shield_infeasible_periods: u64,
+    /// Mean correction over the periods the shield acted, m/s.
+    #[serde(default)]
+    pub shield_mean_correction_mps: f64,
 }
 
 impl ScenarioOutcome {
@@ -305,6 +463,12 @@ impl ScenarioOutcome {
 pub struct CoordinatorReport {
     /// Controller name.
     pub controller: String,
+    /// Whether the safety shield was on.
+    #[serde(default)]
+    pub shield: bool,
+    /// Which random scenarios ([`ScenarioMix`]).
+    #[serde(default)]
+    pub mix: ScenarioMix,
     /// Scenarios run.
     pub scenarios: usize,
     /// Seed of the scenarios.
@@ -315,53 +479,150 @@ pub struct CoordinatorReport {
     pub collision_rate: f64,
     /// Scenarios whose MP reached the goal.
     pub reach_rate: f64,
-    /// Scenarios whose MP passed over the obstacle.
+    /// Scenarios whose MP passed over an obstacle.
     pub passed_over_rate: f64,
+    /// Scenarios in which the shield acted at least once.
+    #[serde(default)]
+    pub shield_active_rate: f64,
+    /// Periods, over all scenarios, in which no command satisfied every barrier.
+    #[serde(default)]
+    pub shield_infeasible_periods: u64,
+    /// Mean correction over the periods the shield acted, all scenarios, m/s.
+    #[serde(default)]
+    pub shield_mean_correction_mps: f64,
     /// Wall time, s.
     pub wall_s: f64,
 }
 
-/// Runs scenarios `0..n` of `seed` ([`random_scenario`]: the paper's experiments with the
-/// training episodes' obstacles) through the full in-process coordinator with the avoidance
-/// controller `make` builds for each (`None`: the TTC alone); `progress(done, n)` after each.
+/// What [`evaluate_in_coordinator`] runs.
+#[derive(Debug, Clone)]
+pub struct CoordinatorEval {
+    /// Random scenarios' settings.
+    pub deploy: DeployConfig,
+    /// The training episodes' obstacles.
+    pub env: EnvConfig,
+    /// Which random scenarios.
+    pub mix: ScenarioMix,
+    /// The safety shield on or off.
+    pub shield: bool,
+    /// Scenarios `0..n`.
+    pub n: usize,
+    /// Their seed.
+    pub seed: u64,
+    /// Scenarios run at once (each on its own thread).
+    pub threads: usize,
+}
+
+/// Builds the avoidance controller for one scenario (`None`: the TTC alone); called from the
+/// evaluation's threads.
+pub type MakeController<'a> =
+    &'a (dyn Fn(&Scenario) -> Option<Box<dyn AvoidanceController>> + Sync);
+
+fn outcome_of(index: usize, scenario: &Scenario, s: &Summary) -> ScenarioOutcome {
+    let o = &scenario.obstacles[0];
+    ScenarioOutcome {
+        index,
+        obstacles: scenario.obstacles.len(),
+        obstacle_height_m: o.height_m,
+        obstacle_stops_at_s: o.stops_at_s(),
+        contact_periods: s.collisions.values().sum(),
+        reached_goal: s.reached_goal,
+        passed_over: s.mp_passed_over_obstacle,
+        final_error_m: s.final_error_m,
+        shield_active_periods: s.shield_active_periods,
+        shield_infeasible_periods: s.shield_infeasible_periods,
+        shield_mean_correction_mps: s.shield_mean_correction_mps,
+    }
+}
+
+/// Runs scenarios `0..n` of `seed` ([`random_scenario_of`]) through the full in-process
+/// coordinator with the avoidance controller `make` builds for each, the shield on or off;
+/// `progress(done, n)` after each. The scenarios are independent: they run on `threads`
+/// threads, and the outcome does not depend on how many.
 pub fn evaluate_in_coordinator(
     name: &str,
-    make: &mut dyn FnMut(&Scenario) -> Option<Box<dyn AvoidanceController>>,
-    cfg: &DeployConfig,
-    env: &EnvConfig,
-    n: usize,
-    seed: u64,
+    make: MakeController<'_>,
+    eval: &CoordinatorEval,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<(CoordinatorReport, Vec<ScenarioOutcome>), DeployError> {
     let start = std::time::Instant::now();
+    let n = eval.n;
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let (tx, rx) = std::sync::mpsc::channel::<Result<ScenarioOutcome, DeployError>>();
     let mut out = Vec::with_capacity(n);
-    for index in 0..n {
-        let mut rng = ChaCha8Rng::seed_from_u64(episode_seed(seed, index as u64));
-        let scenario = random_scenario(cfg, env, &mut rng)?;
-        let run = run_with(&scenario, make(&scenario), false, |_| {})?;
-        let o = &scenario.obstacles[0];
-        out.push(ScenarioOutcome {
-            index,
-            obstacle_height_m: o.height_m,
-            obstacle_stops_at_s: o.stops_at_s(),
-            contact_periods: run.summary.collisions.values().sum(),
-            reached_goal: run.summary.reached_goal,
-            passed_over: run.summary.mp_passed_over_obstacle,
-            final_error_m: run.summary.final_error_m,
-        });
-        progress(index + 1, n);
+    let mut first_error = None;
+    std::thread::scope(|scope| {
+        for _ in 0..eval.threads.clamp(1, n.max(1)) {
+            let tx = tx.clone();
+            let next = &next;
+            scope.spawn(move || {
+                loop {
+                    let index = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if index >= n {
+                        break;
+                    }
+                    let result = (|| {
+                        let mut rng =
+                            ChaCha8Rng::seed_from_u64(episode_seed(eval.seed, index as u64));
+                        let scenario =
+                            random_scenario_of(&eval.deploy, &eval.env, eval.mix, &mut rng)?;
+                        let run = cdpr_closed_loop::run_with_shield(
+                            &scenario,
+                            make(&scenario),
+                            eval.shield,
+                            false,
+                            |_| {},
+                        )?;
+                        Ok(outcome_of(index, &scenario, &run.summary))
+                    })();
+                    if tx.send(result).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        for result in rx {
+            match result {
+                Ok(o) => {
+                    out.push(o);
+                    progress(out.len(), n);
+                }
+                Err(e) => {
+                    first_error.get_or_insert(e);
+                    next.store(n, std::sync::atomic::Ordering::Relaxed);
+                }
+            }
+        }
+    });
+    if let Some(e) = first_error {
+        return Err(e);
     }
+    out.sort_by_key(|o| o.index);
     let k = n.max(1) as f64;
     let rate =
         |f: &dyn Fn(&ScenarioOutcome) -> bool| out.iter().filter(|o| f(o)).count() as f64 / k;
+    let active: u64 = out.iter().map(|o| o.shield_active_periods).sum();
     let report = CoordinatorReport {
         controller: name.to_string(),
+        shield: eval.shield,
+        mix: eval.mix,
         scenarios: n,
-        seed,
+        seed: eval.seed,
         success_rate: rate(&|o| o.success()),
         collision_rate: rate(&|o| o.contact_periods > 0),
         reach_rate: rate(&|o| o.reached_goal),
         passed_over_rate: rate(&|o| o.passed_over),
+        shield_active_rate: rate(&|o| o.shield_active_periods > 0),
+        shield_infeasible_periods: out.iter().map(|o| o.shield_infeasible_periods).sum(),
+        shield_mean_correction_mps: if active > 0 {
+            out.iter()
+                .map(|o| o.shield_mean_correction_mps * o.shield_active_periods as f64)
+                .sum::<f64>()
+                / active as f64
+        } else {
+            0.0
+        },
         wall_s: start.elapsed().as_secs_f64(),
     };
     Ok((report, out))

@@ -27,6 +27,8 @@
 //! bases' acceleration limit from `a_max_range_mps2`). The observation normalisation is part of
 //! the network (see `nets`), so the ONNX file carries it.
 
+use cdpr_coordinator::shield::{MovingObstacle, Shield};
+use cdpr_oac::estimate::ObstacleTracker;
 use cdpr_oac::lead::ObstacleLead;
 use cdpr_oac::over::{Choice, OverChoice, OverConfig};
 use cdpr_oac::{ACTION_DIM, Costs, IDX_OBSTACLE, OacState, RewardStage, STATE_DIM, build_state};
@@ -103,10 +105,19 @@ pub struct EnvConfig {
     /// chooses otherwise). Written out only when set.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub over: Option<OverConfig>,
+    /// The coordinator's safety shield (`cdpr_coordinator::shield`) on the applied actions,
+    /// every control period, on the true state: for evaluation (`cdpr eval --shield on`);
+    /// training leaves it off. Written out only when set.
+    #[serde(skip_serializing_if = "is_false")]
+    pub shield: bool,
 }
 
 fn is_zero(v: &f64) -> bool {
     *v == 0.0
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 impl Default for EnvConfig {
@@ -133,6 +144,7 @@ impl Default for EnvConfig {
             failure_penalty: -3000.0,
             obstacle_lead_s: 0.0,
             over: None,
+            shield: false,
         }
     }
 }
@@ -224,6 +236,9 @@ pub struct EpisodeStats {
     /// Whether the choice of passing over ([`EnvConfig::over`]) chose to pass over it.
     #[serde(default)]
     pub over_chosen: bool,
+    /// Control periods in which the safety shield ([`EnvConfig::shield`]) changed the action.
+    #[serde(default)]
+    pub shield_active_periods: u32,
 }
 
 impl EpisodeStats {
@@ -368,6 +383,8 @@ pub struct Env {
     /// Share of the following resets drawn with a low obstacle standing still
     /// ([`Env::set_low_static_share`]).
     low_static_share: f64,
+    /// The safety shield and its obstacle estimates, where [`EnvConfig::shield`] asks for it.
+    shield: Option<(Shield, ObstacleTracker)>,
 }
 
 impl Env {
@@ -378,6 +395,12 @@ impl Env {
         let stats = Self::fresh_stats(&layout);
         let lead = ObstacleLead::new(cfg.obstacle_lead_s);
         let over = cfg.over.clone().map(|c| OverChoice::new(c, &params.robot));
+        let shield = cfg.shield.then(|| {
+            (
+                Shield::new(&params.shield, &params.robot, params.sim.control_period_s),
+                ObstacleTracker::new(&params.estimator),
+            )
+        });
         let mut env = Self {
             cfg,
             base_params: params,
@@ -392,6 +415,7 @@ impl Env {
             lead,
             over,
             low_static_share: 0.0,
+            shield,
         };
         env.restart();
         env
@@ -403,6 +427,7 @@ impl Env {
             obstacle_stops_at_s: layout.obstacle.stops_at_s(),
             passed_over: false,
             over_chosen: false,
+            shield_active_periods: 0,
             ret: 0.0,
             ret_r2: 0.0,
             decisions: 0,
@@ -476,8 +501,32 @@ impl Env {
         if let Some(o) = &mut self.over {
             o.reset();
         }
+        if let Some((shield, tracker)) = &mut self.shield {
+            shield.reset();
+            tracker.reset();
+        }
         self.stats = Self::fresh_stats(&self.layout);
         self.stats.min_target_distance_m = self.target_distance_m();
+    }
+
+    /// `v` through the safety shield, where there is one, on the true state.
+    fn shielded(&mut self, v: [DVec2; NUM_BASES]) -> [DVec2; NUM_BASES] {
+        let Some((shield, tracker)) = &mut self.shield else {
+            return v;
+        };
+        let snap = self.world.snapshot();
+        tracker.observe(snap.t_s, &snap.obstacles);
+        let moving: Vec<MovingObstacle> = snap
+            .obstacles
+            .iter()
+            .map(|o| MovingObstacle {
+                obstacle: *o,
+                v: tracker.velocity(o.id),
+            })
+            .collect();
+        let out = shield.filter(&snap.bases, snap.mp, &moving, &v);
+        self.stats.shield_active_periods += out.status.acted() as u32;
+        out.commands
     }
 
     /// Sets the largest sideways offset of the obstacle for the following resets (curriculum).
@@ -605,9 +654,10 @@ impl Env {
             if k >= latency {
                 self.applied = cmd;
             }
+            let applied = self.shielded(self.applied);
             let rep = self
                 .world
-                .step(&self.applied)
+                .step(&applied)
                 .expect("finite commands by construction");
             if let Some(c) = rep.collisions {
                 if c.any_contact() {

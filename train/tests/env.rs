@@ -223,7 +223,12 @@ fn a_lead_shows_a_moving_obstacle_ahead_of_its_motion_and_a_still_one_where_it_i
         if walking {
             let (p0, p1) = (DVec2::from(path[0].xy), DVec2::from(path[1].xy));
             let v = (p1 - p0) / (path[1].t_s - path[0].t_s);
-            assert!((shift - v * 0.5).length() < 1e-5, "{shift} vs {}", v * 0.5);
+            // Four observations into a walk, the Kalman filter's velocity is within 2%.
+            let expected = v * 0.5;
+            assert!(
+                (shift - expected).length() < 0.02 * expected.length() + 1e-5,
+                "{shift} vs {expected}"
+            );
             moving += 1;
         } else if path.len() == 1 {
             assert!(shift.length() < 1e-6, "{shift}");

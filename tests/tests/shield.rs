@@ -1,0 +1,91 @@
+//! The safety shield in the closed loop: every shipped scenario without a contact behind the
+//! committed policy, obstacle-free runs untouched by it, and the classical controllers kept off
+//! an obstacle that never stops.
+
+use cdpr_closed_loop::{avoidance, run_with_shield};
+use cdpr_coordinator::ControllerKind;
+use cdpr_policy::SacController;
+use cdpr_proto::scenario::Scenario;
+use cdpr_sim::run::Summary;
+
+fn scenario(name: &str) -> Scenario {
+    Scenario::from_file(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../scenarios/{name}.toml")),
+    )
+    .unwrap()
+}
+
+fn with_policy(s: &Scenario, shield: bool) -> Summary {
+    let policy = SacController::load(
+        std::path::Path::new(cdpr_policy::DEFAULT_POLICY_PATH),
+        s.params.robot.v_max_mps,
+    )
+    .unwrap();
+    run_with_shield(s, Some(Box::new(policy)), shield, false, |_| {})
+        .unwrap()
+        .summary
+}
+
+/// Every shipped scenario, the policy behind the shield: no contact of any kind, the goal
+/// reached. The scenarios with several obstacles, or with one that never stops, are where the
+/// shield acts; it never runs out of a command there (`shield_infeasible_periods` may be
+/// non-zero where an obstacle walks in at the bases' own top speed, never a contact).
+#[test]
+fn every_shipped_scenario_is_contact_free_behind_the_shield() {
+    for name in [
+        "straight",
+        "curve",
+        "low-obstacle",
+        "high-obstacle",
+        "crossing",
+        "two-obstacles",
+        "pacing",
+        "head-on",
+    ] {
+        let s = with_policy(&scenario(name), true);
+        assert_eq!(s.total_collisions(), 0, "{name}: {s:#?}");
+        assert!(s.reached_goal, "{name}: {s:#?}");
+        assert!(s.max_base_speed_mps <= 0.2 + 1e-9, "{name}: {s:#?}");
+        if ["crossing", "two-obstacles", "pacing", "head-on"].contains(&name) {
+            assert!(s.shield_active_periods > 0, "{name}: {s:#?}");
+        }
+    }
+}
+
+/// Without an obstacle the shield passes every command through: the same run, to the bit, with
+/// it on and off.
+#[test]
+fn obstacle_free_runs_are_the_same_with_the_shield_on_and_off() {
+    for name in ["straight", "curve"] {
+        let sc = scenario(name);
+        let on = with_policy(&sc, true);
+        let off = with_policy(&sc, false);
+        assert_eq!(on.shield_active_periods, 0, "{name}");
+        assert_eq!(on.tracking_rms_m, off.tracking_rms_m, "{name}");
+        assert_eq!(on.final_error_m, off.final_error_m, "{name}");
+    }
+}
+
+/// The obstacle of `crossing` never stops and walks at the bases' top speed: the TTC alone and
+/// the APF run into it without the shield, and fewer periods touch with it (measured: see
+/// README); the policy behind the shield touches nothing.
+#[test]
+fn the_shield_keeps_every_controller_off_an_obstacle_that_never_stops_better_than_without() {
+    let sc = scenario("crossing");
+    for kind in [ControllerKind::Ttc, ControllerKind::Apf] {
+        let off = run_with_shield(&sc, avoidance(kind, &sc), false, false, |_| {})
+            .unwrap()
+            .summary;
+        let on = run_with_shield(&sc, avoidance(kind, &sc), true, false, |_| {})
+            .unwrap()
+            .summary;
+        assert!(off.total_collisions() > 0, "{kind:?}: {off:#?}");
+        assert!(
+            on.total_collisions() < off.total_collisions(),
+            "{kind:?}: {} with the shield, {} without",
+            on.total_collisions(),
+            off.total_collisions()
+        );
+        assert!(on.shield_active_periods > 0);
+    }
+}
