@@ -108,9 +108,9 @@ pub fn surface_distance_m(mp: DVec3, o: &ObstacleState) -> f64 {
     (o.p.truncate() - mp.truncate()).length() - o.radius_m()
 }
 
-/// The obstacle the OAC attends to: the one whose surface is nearest to the MP horizontally.
-/// The state has room for one (the paper's); with several, the nearest is the one that matters
-/// for the next few periods.
+/// The obstacle whose surface is nearest to the MP horizontally. The coordinator attends to the
+/// one of smallest time to contact instead ([`crate::attention`]), which is this one for
+/// obstacles at rest in front of the formation.
 pub fn nearest_obstacle(snapshot: &StateSnapshot) -> Option<&ObstacleState> {
     snapshot.obstacles.iter().min_by(|a, b| {
         surface_distance_m(snapshot.mp, a).total_cmp(&surface_distance_m(snapshot.mp, b))
@@ -118,7 +118,7 @@ pub fn nearest_obstacle(snapshot: &StateSnapshot) -> Option<&ObstacleState> {
 }
 
 /// Builds the OAC state (Section III-A) from a snapshot, the target `p*_m` in F_I, the previous
-/// OAC output and the obstacle to attend to (usually [`nearest_obstacle`]). Without an obstacle,
+/// OAC output and the obstacle to attend to ([`crate::attention::attend`]). Without an obstacle,
 /// a small stand-in is placed [`ABSENT_OBSTACLE_DISTANCE_M`] away along +x, on the ground.
 pub fn build_state(
     snapshot: &StateSnapshot,
