@@ -234,14 +234,7 @@ impl Coordinator {
         let fused = fusion::fuse(alpha, &v_oac, &ttc.v_mps).map(|v| clamp_norm(v, v_max));
         let shield = match &mut self.shield {
             Some(shield) => {
-                let moving: Vec<MovingObstacle> = snap
-                    .obstacles
-                    .iter()
-                    .map(|o| MovingObstacle {
-                        obstacle: *o,
-                        v: self.tracker.velocity(o.id),
-                    })
-                    .collect();
+                let moving = MovingObstacle::all(&snap.obstacles, &self.tracker);
                 shield.filter(&snap.bases, snap.mp, &moving, &fused)
             }
             None => ShieldOutput::off(fused),

@@ -67,6 +67,7 @@
 use std::time::Instant;
 
 use cdpr_oac::clearance::{point_cylinder, rect_disk, rect_rect, segment_cylinder};
+use cdpr_oac::estimate::ObstacleTracker;
 use cdpr_oac::geometry::lowest_point_in_balls;
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::frames::{anchor_of, clamp_norm};
@@ -78,6 +79,8 @@ use clarabel::solver::{
 };
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
+
+use crate::avoidance::to_action;
 
 /// Unknowns of the QP: the eight base velocities.
 const N_U: usize = 2 * NUM_BASES;
@@ -159,6 +162,20 @@ pub struct ShieldOutput {
     pub tightest: Option<BarrierKind>,
     /// Wall time of the whole filter, us.
     pub solve_us: f64,
+}
+
+impl MovingObstacle {
+    /// Every obstacle of a snapshot with its velocity from `tracker` (zero if it is not
+    /// tracked yet).
+    pub fn all(obstacles: &[ObstacleState], tracker: &ObstacleTracker) -> Vec<Self> {
+        obstacles
+            .iter()
+            .map(|o| Self {
+                obstacle: *o,
+                v: tracker.velocity(o.id),
+            })
+            .collect()
+    }
 }
 
 impl ShieldOutput {
@@ -406,10 +423,7 @@ impl Shield {
         let start = Instant::now();
         let v_max = self.robot.v_max_mps;
         let fused = fused.map(|v| clamp_norm(v, v_max));
-        let flat = |v: &[DVec2; NUM_BASES]| -> [f64; N_U] {
-            std::array::from_fn(|k| if k % 2 == 0 { v[k / 2].x } else { v[k / 2].y })
-        };
-        let u_f = flat(&fused);
+        let u_f = to_action(&fused);
         let Some(mut rows) = self.rows(bases, mp, obstacles) else {
             // The cables cannot all reach: nothing to linearise; brake.
             return self.finish(start, fused, self.brake(), ShieldStatus::Infeasible, 0, &[]);
@@ -464,8 +478,7 @@ impl Shield {
         obstacles: &[MovingObstacle],
         u: &[DVec2; NUM_BASES],
     ) -> f64 {
-        let u: [f64; N_U] =
-            std::array::from_fn(|k| if k % 2 == 0 { u[k / 2].x } else { u[k / 2].y });
+        let u = to_action(u);
         self.rows(bases, mp, obstacles)
             .map_or(f64::NEG_INFINITY, |rows| {
                 rows.iter()
@@ -499,13 +512,7 @@ impl Shield {
         let v_max = self.robot.v_max_mps;
         let commands = out.map(|v| clamp_norm(v, v_max));
         self.prev = Some(commands);
-        let u: [f64; N_U] = std::array::from_fn(|k| {
-            if k % 2 == 0 {
-                commands[k / 2].x
-            } else {
-                commands[k / 2].y
-            }
-        });
+        let u = to_action(&commands);
         let tightest = rows
             .iter()
             .min_by(|a, b| a.slack(&u).total_cmp(&b.slack(&u)));

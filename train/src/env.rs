@@ -516,14 +516,7 @@ impl Env {
         };
         let snap = self.world.snapshot();
         tracker.observe(snap.t_s, &snap.obstacles);
-        let moving: Vec<MovingObstacle> = snap
-            .obstacles
-            .iter()
-            .map(|o| MovingObstacle {
-                obstacle: *o,
-                v: tracker.velocity(o.id),
-            })
-            .collect();
+        let moving = MovingObstacle::all(&snap.obstacles, tracker);
         let out = shield.filter(&snap.bases, snap.mp, &moving, &v);
         self.stats.shield_active_periods += out.status.acted() as u32;
         out.commands
