@@ -14,7 +14,7 @@
 
 use std::time::Instant;
 
-use cdpr_oac::attention::attend;
+use cdpr_oac::attention::Attention;
 use cdpr_oac::estimate::ObstacleTracker;
 use cdpr_oac::lead::lead_by;
 use cdpr_oac::over::OverChoice;
@@ -66,6 +66,8 @@ pub struct Coordinator {
     prev_action: [f64; ACTION_DIM],
     /// Every obstacle's motion estimate, by id: for the lead, the attention and the shield.
     tracker: ObstacleTracker,
+    /// Which obstacle the OAC's state shows, with hysteresis.
+    attention: Attention,
     /// The lead the avoidance controller asks for, s.
     lead_s: f64,
     /// The safety shield (`None`: switched off).
@@ -118,6 +120,7 @@ impl Coordinator {
             avoidance,
             prev_action: [0.0; ACTION_DIM],
             tracker: ObstacleTracker::new(&params.estimator),
+            attention: Attention::new(),
             lead_s,
             shield: Some(Shield::new(
                 &params.shield,
@@ -175,9 +178,11 @@ impl Coordinator {
         let target = self.target.advance(dt, snap.mp, reset_by);
         self.tracker.observe(snap.t_s, &snap.obstacles);
         let v_formation = self.prev_commands.iter().sum::<DVec2>() / NUM_BASES as f64;
-        let attended = attend(snap.mp, v_formation, &snap.obstacles, |id| {
-            self.tracker.velocity(id)
-        });
+        let attended = self
+            .attention
+            .attend(snap.mp, v_formation, &snap.obstacles, |id| {
+                self.tracker.velocity(id)
+            });
         let obstacle = attended.map(|i| &snap.obstacles[i]);
         let oac_target = if self
             .avoidance

@@ -16,8 +16,17 @@
 //! and the state shows the obstacle of smallest `tau_o`; an obstacle already within the
 //! formation's reach (`gap_o = 0`) comes first, the nearest of those first. The floor stands
 //! for the formation's own motion not yet known and keeps receding obstacles ordered by
-//! distance. The fusion weight (eq. 14) and the target reset still see every obstacle, and the
+//! distance (see [`CLOSING_FLOOR_MPS`]). The fusion weight (eq. 14) and the target reset still see every obstacle, and the
 //! safety shield guards against all of them.
+//!
+//! [`Attention`] adds hysteresis: the obstacle shown stays shown until another one's time to
+//! contact is [`SWITCH_MARGIN_S`] shorter (or, both within reach, its surface
+//! [`SWITCH_MARGIN_M`] nearer), or it is gone. Without it, two obstacles of similar times to
+//! contact (one being passed, receding at the formation's speed, and the next one ahead) swap
+//! from one period to the next, and an avoidance controller that commits to a side for the
+//! obstacle it sees (the APF's detour, the policy's own) tears the formation apart between
+//! them: an APF run past two high obstacles had 47 base-base contact periods that way, none
+//! with the hysteresis.
 
 use cdpr_proto::msg::ObstacleState;
 use glam::{DVec2, DVec3};
@@ -28,8 +37,18 @@ use crate::state::surface_distance_m;
 /// diagonal of a box (0.18 m), m.
 pub const FORMATION_REACH_M: f64 = 0.47;
 
-/// Smallest closing speed a time to contact is taken at, m/s.
-pub const CLOSING_FLOOR_MPS: f64 = 0.02;
+/// Smallest closing speed a time to contact is taken at, m/s: the paper's path speed, so that
+/// obstacles at rest or slower than the formation are ordered by distance (the formation's own
+/// velocity, from its commands, swings too much to order them by), and only an obstacle that
+/// closes in faster than the formation travels is put before a nearer one.
+pub const CLOSING_FLOOR_MPS: f64 = 0.06;
+
+/// How much shorter another obstacle's time to contact must be to take the attention, s.
+pub const SWITCH_MARGIN_S: f64 = 2.0;
+
+/// How much nearer another obstacle within reach must be to take the attention from one
+/// within reach, m.
+pub const SWITCH_MARGIN_M: f64 = 0.1;
 
 /// Time to contact of obstacle `o` at velocity `v_o` with a formation around `mp` moving at
 /// `v_f`, s (0 within reach).
@@ -60,6 +79,63 @@ pub fn attend(
     })
 }
 
+/// The attention with hysteresis: which obstacle the OAC's state shows, period after period.
+#[derive(Debug, Clone, Default)]
+pub struct Attention {
+    current: Option<u32>,
+}
+
+impl Attention {
+    /// No obstacle attended yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Forgets the obstacle attended (a new run).
+    pub fn reset(&mut self) {
+        self.current = None;
+    }
+
+    /// Id of the obstacle attended after the last call.
+    pub fn current(&self) -> Option<u32> {
+        self.current
+    }
+
+    /// Index in `obstacles` of the one to show this period: the one shown before, unless
+    /// [`attend`]'s choice beats it by the switching margins or it is gone.
+    pub fn attend(
+        &mut self,
+        mp: DVec3,
+        v_f: DVec2,
+        obstacles: &[ObstacleState],
+        velocity: impl Fn(u32) -> DVec2,
+    ) -> Option<usize> {
+        let best = attend(mp, v_f, obstacles, &velocity)?;
+        let held = self
+            .current
+            .and_then(|id| obstacles.iter().position(|o| o.id == id));
+        let chosen = match held {
+            Some(h) if h != best => {
+                let tau = |i: usize| {
+                    let o = &obstacles[i];
+                    time_to_contact_s(mp, v_f, o, velocity(o.id))
+                };
+                let (tau_h, tau_b) = (tau(h), tau(best));
+                let switch = if tau_h == 0.0 && tau_b == 0.0 {
+                    surface_distance_m(mp, &obstacles[best]) + SWITCH_MARGIN_M
+                        < surface_distance_m(mp, &obstacles[h])
+                } else {
+                    tau_b + SWITCH_MARGIN_S < tau_h
+                };
+                if switch { best } else { h }
+            }
+            _ => best,
+        };
+        self.current = Some(obstacles[chosen].id);
+        Some(chosen)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -86,5 +162,46 @@ mod tests {
         let obstacles = [at(0, 1.3, 0.0), at(1, 0.5, 0.0), at(2, 0.0, 0.55)];
         assert_eq!(attend(mp, v_f, &obstacles, v), Some(1));
         assert_eq!(attend(mp, v_f, &[], v), None);
+    }
+
+    #[test]
+    fn the_attention_holds_until_another_obstacle_is_clearly_first() {
+        let mp = DVec3::new(0.0, 0.0, 0.26);
+        let v_f = DVec2::new(0.06, 0.0);
+        let mut attention = Attention::new();
+        // Obstacle 0 ahead at rest, obstacle 1 to the side at rest: 0 is first.
+        let obstacles = [at(0, 1.3, 0.0), at(1, 0.0, 1.6)];
+        assert_eq!(
+            attention.attend(mp, v_f, &obstacles, |_| DVec2::ZERO),
+            Some(0)
+        );
+        // Obstacle 1 walks in slowly: it is first by a little, so 0 stays shown.
+        let slow = |id: u32| {
+            if id == 1 {
+                DVec2::new(0.0, -0.09)
+            } else {
+                DVec2::ZERO
+            }
+        };
+        let t0 = time_to_contact_s(mp, v_f, &obstacles[0], DVec2::ZERO);
+        let t1 = time_to_contact_s(mp, v_f, &obstacles[1], slow(1));
+        assert!(t1 < t0 && t1 + SWITCH_MARGIN_S > t0, "{t0} {t1}");
+        assert_eq!(attend(mp, v_f, &obstacles, slow), Some(1));
+        assert_eq!(attention.attend(mp, v_f, &obstacles, slow), Some(0));
+        // Fast: it takes the attention, and keeps it.
+        let fast = |id: u32| {
+            if id == 1 {
+                DVec2::new(0.0, -0.2)
+            } else {
+                DVec2::ZERO
+            }
+        };
+        assert_eq!(attention.attend(mp, v_f, &obstacles, fast), Some(1));
+        assert_eq!(attention.current(), Some(1));
+        assert_eq!(attention.attend(mp, v_f, &obstacles, slow), Some(1));
+        // Gone: the other one.
+        assert_eq!(attention.attend(mp, v_f, &obstacles[..1], slow), Some(0));
+        attention.reset();
+        assert_eq!(attention.current(), None);
     }
 }
