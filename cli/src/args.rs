@@ -172,6 +172,8 @@ pub enum Command {
         /// No progress line.
         #[arg(long)]
         quiet: bool,
+        #[command(flatten)]
+        rec: RecordArgs,
     },
     /// The main job: the low-obstacle scenario, distributed over Zenoh on localhost, in real
     /// time, with its plot (`low-obstacle.png`).
@@ -179,6 +181,66 @@ pub enum Command {
         /// Where to draw the plot.
         #[arg(long, default_value = "low-obstacle.png")]
         plot: PathBuf,
+        #[command(flatten)]
+        rec: RecordArgs,
+    },
+    /// Join a running system and record every key under its prefix into an MCAP file until
+    /// stopped (Ctrl-C finishes the file; docs/RECORDING.md).
+    Record {
+        /// Endpoint to connect to (repeatable): each process of a peer mesh, or the router.
+        #[arg(long, required = true)]
+        connect: Vec<String>,
+        /// Join as a client of a router instead of a peer.
+        #[arg(long)]
+        client: bool,
+        /// The key prefix of the CDPR to record.
+        #[arg(long, default_value = cdpr_proto::keys::DEFAULT_PREFIX)]
+        prefix: String,
+        /// The MCAP file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// The scenario the system runs, kept in the file (the scene's target path; replay and
+        /// plot need it).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Stop after this many seconds (default: at Ctrl-C).
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Serve the recording live over the Foxglove WebSocket protocol on this port.
+        #[arg(long, num_args = 0..=1, default_missing_value = "8765")]
+        view: Option<u16>,
+    },
+    /// Feed a recording's states to the coordinator and compare its commands with the
+    /// recorded ones, period by period.
+    Replay {
+        /// The MCAP file.
+        recording: PathBuf,
+        /// The controller (default: the recorded one).
+        #[arg(long, value_enum)]
+        controller: Option<ControllerArg>,
+        /// The policy for `--controller sac` (default: the recorded one).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// The safety shield (default: as recorded).
+        #[arg(long, value_enum)]
+        shield: Option<Switch>,
+        /// The scenario, where the recording does not hold it.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Write the per-period differences here (JSON lines).
+        #[arg(long)]
+        per_period: Option<PathBuf>,
+    },
+    /// Draw a recording's trajectory (the same picture as `cdpr run --plot`).
+    Plot {
+        /// The MCAP file.
+        recording: PathBuf,
+        /// SVG, or PNG when the name ends in `.png`.
+        #[arg(long)]
+        out: PathBuf,
+        /// The scenario, where the recording does not hold it.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
     },
     /// Train the learned obstacle-avoidance policy (SAC) and export it as ONNX.
     Train {
@@ -332,4 +394,17 @@ pub enum Command {
         #[arg(long)]
         bytes: usize,
     },
+}
+
+/// Recording and live view of a run (`cdpr run`, `cdpr demo`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct RecordArgs {
+    /// Record every message of the run, with its 3-D scene and time series, into this MCAP file
+    /// (docs/RECORDING.md).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Serve the run live over the Foxglove WebSocket protocol (`ws://localhost:PORT`; default
+    /// port 8765).
+    #[arg(long, num_args = 0..=1, default_missing_value = "8765")]
+    pub view: Option<u16>,
 }

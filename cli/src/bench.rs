@@ -87,6 +87,13 @@ pub struct NetworkBench {
     zenoh_fanout_paced_us: Percentiles,
     /// Whether Zenoh's low-latency transport was on (`CDPR_LOW_LATENCY`).
     low_latency_transport: bool,
+    /// `e2e_latency_us` of a second run of the same length with a recorder joined to every
+    /// process, writing an MCAP file (`docs/RECORDING.md`).
+    e2e_latency_with_recording_us: Percentiles,
+    /// Samples that recorder received and wrote, its largest backlog and the file's size.
+    recording: serde_json::Value,
+    /// A recorder under ten CDPRs' traffic for the same time: messages published, recorded.
+    recorder_10_cdprs: crate::netbench::RecorderLoad,
 }
 
 /// Runs the distributed loop in real time for `network_s`, then the ping-pong references.
@@ -98,10 +105,15 @@ pub fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBenc
     let scenario = Scenario::from_file(scenario_path)?;
     let period = std::time::Duration::from_secs_f64(scenario.params.sim.control_period_s);
     let sizes = crate::netbench::WireSizes::of(&scenario)?;
-    let lat = crate::netbench::distributed_latency(scenario_path, network_s)?;
+    let (lat, _) = crate::netbench::distributed_latency(scenario_path, network_s, false)?;
     if lat.e2e_us.is_empty() {
         bail!("the distributed run recorded no latency sample");
     }
+    eprintln!("bench: the same with a recorder joined");
+    let (rec_lat, report) = crate::netbench::distributed_latency(scenario_path, network_s, true)?;
+    let report = report.expect("a recorder was asked for");
+    eprintln!("bench: a recorder under ten CDPRs' traffic");
+    let load = crate::netbench::recorder_load(&scenario, 10, network_s)?;
     // The ping-pong's message: a base command, the message of the last hop.
     let bytes = sizes.command;
     Ok(NetworkBench {
@@ -112,6 +124,15 @@ pub fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBenc
         zenoh_pingpong_bytes: bytes,
         zenoh_fanout_paced_us: percentiles(crate::netbench::fanout(sizes, 500, period)?),
         low_latency_transport: cdpr_net::NetConfig::default().with_env()?.low_latency,
+        e2e_latency_with_recording_us: percentiles(rec_lat.e2e_us),
+        recording: serde_json::json!({
+            "received": report.received,
+            "recorded": report.stats.total(),
+            "derived": report.stats.derived,
+            "max_backlog": report.max_backlog,
+            "bytes": report.stats.bytes,
+        }),
+        recorder_10_cdprs: load,
     })
 }
 

@@ -74,6 +74,9 @@ pub struct Fleet {
     /// The sim's listening endpoint (a client that connects there sees the state and can add
     /// obstacles).
     pub sim_endpoint: String,
+    /// Every process's listening endpoint (a recorder connects to them all: peers do not
+    /// forward each other's messages).
+    pub endpoints: Vec<String>,
 }
 
 /// Niceness of the base agents on a shared machine. On the robots every agent has a computer
@@ -229,6 +232,7 @@ impl Fleet {
             dir: dir.clone(),
             prefix: prefix.clone(),
             sim_endpoint: loopback(ports[5]),
+            endpoints: ports.iter().map(|p| loopback(*p)).collect(),
         };
         for id in 1..=4u8 {
             let mut c = node_command("cdpr-base-agent")?;

@@ -7,3 +7,4 @@ pub mod launch;
 pub mod learn;
 pub mod netbench;
 pub mod plot;
+pub mod rec;

@@ -6,11 +6,13 @@
 //!   plot.
 //! - `cdpr train`, `cdpr export`, `cdpr soup`, `cdpr eval`, `cdpr plot-training`: the learned
 //!   policy.
+//! - `cdpr record`, `cdpr replay`, `cdpr plot`: recordings (MCAP) of runs, the coordinator
+//!   replayed on one, its picture.
 //! - `cdpr bench`: speed figures as one JSON object.
 //! - `cdpr exec-node NAME ...`: a node binary run inside this one (the launcher's fallback).
 
 use cdpr::learn::{self, DEFAULT_MODEL, EvalArgs, EvalController};
-use cdpr::{launch, plot};
+use cdpr::{launch, plot, rec};
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -22,11 +24,11 @@ use cdpr_coordinator::avoidance::AvoidanceController;
 use cdpr_net::{Clock, Switch};
 use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::Progress;
-use clap::Parser;
+use clap::{Parser, ValueEnum};
 
 mod args;
 
-use args::{Cli, Command, ControllerArg, EvalControllerArg};
+use args::{Cli, Command, ControllerArg, EvalControllerArg, RecordArgs};
 
 /// The scenario of the main job (`cdpr demo`): the paper's low-obstacle experiment.
 const DEMO_SCENARIO: &str = "scenarios/low-obstacle.toml";
@@ -96,6 +98,7 @@ fn main() -> Result<()> {
             telemetry,
             trace,
             quiet,
+            rec: recording,
         } => {
             let controller = controller.unwrap_or(ControllerArg::Sac);
             if distributed && obstacle_lead_s.is_some() {
@@ -111,9 +114,11 @@ fn main() -> Result<()> {
                     summary.as_deref(),
                     plot.as_deref(),
                     trace.as_deref(),
+                    &recording,
                 );
             }
-            let scenario = Scenario::from_file(&scenario)?;
+            let scenario_path = scenario;
+            let scenario = Scenario::from_file(&scenario_path)?;
             let keep_trace = plot.is_some() || trace.is_some();
             let mut avoidance =
                 controller.avoidance(&scenario, &model, detour_config.as_deref())?;
@@ -124,7 +129,49 @@ fn main() -> Result<()> {
                     controller.eval_kind(),
                 )?);
             }
-            let out = run_in_process(&scenario, avoidance, shield.is_on(), keep_trace, !quiet)?;
+            let mut recorder = if recording.record.is_some() || recording.view.is_some() {
+                let info = cdpr_record::RunInfo {
+                    prefix: cdpr_proto::keys::DEFAULT_PREFIX.into(),
+                    mode: "in-process".into(),
+                    controller: Some(controller.name().into()),
+                    model: Some(model.display().to_string()),
+                    shield: Some(shield.is_on()),
+                    clock: Some("lockstep".into()),
+                    scenario_toml: Some(std::fs::read_to_string(&scenario_path)?),
+                };
+                let view = rec::start_view(recording.view)?;
+                Some(rec::RunRecorder::new(
+                    &info,
+                    recording.record.as_deref(),
+                    view,
+                )?)
+            } else {
+                None
+            };
+            let out = run_in_process(
+                &scenario,
+                avoidance,
+                shield.is_on(),
+                keep_trace,
+                !quiet,
+                |p| {
+                    if let Some(r) = &mut recorder {
+                        r.period(p);
+                    }
+                },
+            )?;
+            if let Some(r) = recorder {
+                let stats = r.finish(&serde_json::to_string(&out.summary)?)?;
+                if let Some(p) = &stats.path {
+                    eprintln!(
+                        "recording: {} ({} messages, {} derived, {} bytes)",
+                        p.display(),
+                        stats.total(),
+                        stats.derived,
+                        stats.bytes
+                    );
+                }
+            }
             if let Some(p) = &trace {
                 write(
                     p,
@@ -148,16 +195,15 @@ fn main() -> Result<()> {
             if let Some(p) = &plot {
                 let svg =
                     plot::render(&scenario, &out.summary, out.recorder.trace().unwrap_or(&[]));
-                if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
-                    plot::write_png(&svg, p)?;
-                } else {
-                    write(p, &svg)?;
-                }
+                write_figure(p, &svg)?;
             }
             println!("{json}");
             Ok(())
         }
-        Command::Demo { plot } => {
+        Command::Demo {
+            plot,
+            rec: recording,
+        } => {
             let scenario = demo_scenario()?;
             let result = run_distributed(
                 &scenario,
@@ -168,6 +214,7 @@ fn main() -> Result<()> {
                 None,
                 Some(&plot),
                 None,
+                &recording,
             );
             if scenario != Path::new(DEMO_SCENARIO) {
                 std::fs::remove_file(&scenario).ok();
@@ -304,14 +351,105 @@ fn main() -> Result<()> {
                 runs.push(s);
             }
             let svg = plot::training_curves(&runs);
-            if out
-                .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("png"))
-            {
-                plot::write_png(&svg, &out)?;
-            } else {
-                write(&out, &svg)?;
-            }
+            write_figure(&out, &svg)?;
+            eprintln!("plot: {}", out.display());
+            Ok(())
+        }
+        Command::Record {
+            connect,
+            client,
+            prefix,
+            out,
+            scenario,
+            duration_s,
+            view,
+        } => {
+            let scenario_toml = scenario
+                .as_deref()
+                .map(|p| {
+                    let text = std::fs::read_to_string(p)
+                        .with_context(|| format!("cannot read {}", p.display()))?;
+                    Scenario::from_toml_str(&text, &p.display().to_string())?;
+                    anyhow::Ok(text)
+                })
+                .transpose()?;
+            let info = cdpr_record::RunInfo {
+                prefix,
+                mode: "recorder".into(),
+                scenario_toml,
+                ..Default::default()
+            };
+            launch::install_signal_handler();
+            let recorder = rec::ZenohRecorder::start(rec::RecorderOptions {
+                connect,
+                client,
+                info,
+                out: Some(out.clone()),
+                view: rec::start_view(view)?,
+            })?;
+            eprintln!("recording {} (Ctrl-C to finish)", out.display());
+            rec::wait_recording(
+                &recorder,
+                duration_s.map(std::time::Duration::from_secs_f64),
+            );
+            let report = recorder.stop(None)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            Ok(())
+        }
+        Command::Replay {
+            recording,
+            controller,
+            model,
+            shield,
+            scenario,
+            per_period,
+        } => {
+            let run = rec::open(&recording)?;
+            let scenario = rec::recording_scenario(&run, scenario.as_deref())?;
+            let controller = match controller {
+                Some(c) => c,
+                None => match run.info.controller.as_deref() {
+                    Some(name) => ControllerArg::from_str(name, true)
+                        .map_err(|e| anyhow::anyhow!("recorded controller {name:?}: {e}"))?,
+                    None => bail!("the recording does not name its controller: pass --controller"),
+                },
+            };
+            let model = model
+                .or_else(|| run.info.model.as_ref().map(PathBuf::from))
+                .unwrap_or_else(|| PathBuf::from(DEFAULT_MODEL));
+            let shield = shield.map_or(run.info.shield.unwrap_or(true), |s| s.is_on());
+            let avoidance = controller.avoidance(&scenario, &model, None)?;
+            let mut file = per_period
+                .as_deref()
+                .map(|p| {
+                    std::fs::File::create(p)
+                        .map(std::io::BufWriter::new)
+                        .with_context(|| format!("cannot write {}", p.display()))
+                })
+                .transpose()?;
+            let report = rec::replay(
+                &run,
+                &scenario,
+                avoidance,
+                shield,
+                file.as_mut().map(|f| f as &mut dyn std::io::Write),
+            )?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            Ok(())
+        }
+        Command::Plot {
+            recording,
+            out,
+            scenario,
+        } => {
+            let run = rec::open(&recording)?;
+            let scenario = rec::recording_scenario(&run, scenario.as_deref())?;
+            let trace = rec::trace_of(&run)?;
+            let summary = match &run.summary_json {
+                Some(j) => serde_json::from_str(j).context("the recording's summary")?,
+                None => plot::summary_of_trace(&scenario, &trace, &run.info.mode),
+            };
+            write_figure(&out, &plot::render(&scenario, &summary, &trace))?;
             eprintln!("plot: {}", out.display());
             Ok(())
         }
@@ -375,6 +513,7 @@ fn run_distributed(
     summary_path: Option<&Path>,
     plot: Option<&Path>,
     trace_path: Option<&Path>,
+    recording: &RecordArgs,
 ) -> Result<()> {
     let scenario = Scenario::from_file(scenario_path)?;
     if controller == ControllerArg::Sac {
@@ -395,6 +534,26 @@ fn run_distributed(
         "distributed run: 6 processes, key prefix {}, sim listening on {}",
         fleet.prefix, fleet.sim_endpoint
     );
+    let recorder = if recording.record.is_some() || recording.view.is_some() {
+        let info = cdpr_record::RunInfo {
+            prefix: fleet.prefix.clone(),
+            mode: "distributed".into(),
+            controller: Some(controller.into()),
+            model: Some(model.display().to_string()),
+            shield: Some(shield.is_on()),
+            clock: Some(clock.as_str().into()),
+            scenario_toml: Some(std::fs::read_to_string(scenario_path)?),
+        };
+        Some(rec::ZenohRecorder::start(rec::RecorderOptions {
+            connect: fleet.endpoints.clone(),
+            client: false,
+            info,
+            out: recording.record.clone(),
+            view: rec::start_view(recording.view)?,
+        })?)
+    } else {
+        None
+    };
     let status = fleet.wait_for_sim()?;
     fleet.shutdown();
     if !status.success() {
@@ -412,21 +571,41 @@ fn run_distributed(
             Ok(t) => serde_json::from_str(&t)?,
             Err(_) => Vec::new(),
         };
+    if let Some(r) = recorder {
+        let report = r.stop(Some(json.clone()))?;
+        if let Some(p) = &report.stats.path {
+            eprintln!(
+                "recording: {} ({} messages received, {} recorded, {} derived, {} bytes)",
+                p.display(),
+                report.received,
+                report.stats.total(),
+                report.stats.derived,
+                report.stats.bytes
+            );
+        }
+    }
     if let Some(p) = trace_path {
         write(p, &serde_json::to_string(&trace)?)?;
     }
     if let Some(p) = plot {
-        let svg = plot::render(&scenario, &summary, &trace);
-        if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
-            plot::write_png(&svg, p)?;
-        } else {
-            write(p, &svg)?;
-        }
+        write_figure(p, &plot::render(&scenario, &summary, &trace))?;
         eprintln!("plot: {}", p.display());
     }
     println!("{json}");
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
+}
+
+/// Writes a figure: PNG where the name ends in `.png`, else the SVG.
+fn write_figure(path: &Path, svg: &str) -> Result<()> {
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+    {
+        plot::write_png(svg, path)
+    } else {
+        write(path, svg)
+    }
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {
@@ -439,9 +618,10 @@ fn run_in_process(
     shield: bool,
     keep_trace: bool,
     progress: bool,
+    observe: impl FnMut(&cdpr_closed_loop::Period),
 ) -> Result<InProcessRun> {
     let wall = Instant::now();
-    let run = cdpr_closed_loop::run_with_shield(
+    let run = cdpr_closed_loop::run_observed(
         scenario,
         avoidance,
         shield,
@@ -459,6 +639,7 @@ fn run_in_process(
                 );
             }
         },
+        observe,
     )?;
     if progress {
         eprintln!();

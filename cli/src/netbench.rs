@@ -28,7 +28,14 @@ pub struct LatencySamples {
 
 /// Runs the distributed system in real time on `scenario` (the first `seconds` of it) and returns
 /// the latency samples of the four agents.
-pub fn distributed_latency(scenario: &Path, seconds: f64) -> Result<LatencySamples> {
+///
+/// With `record`, a recorder ([`crate::rec::ZenohRecorder`]) joins every process and records
+/// the run into a temporary MCAP file; its report comes back with the samples.
+pub fn distributed_latency(
+    scenario: &Path,
+    seconds: f64,
+    record: bool,
+) -> Result<(LatencySamples, Option<crate::rec::RecorderReport>)> {
     let dir = std::env::temp_dir().join(format!("cdpr-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let text = std::fs::read_to_string(scenario)
@@ -45,8 +52,27 @@ pub fn distributed_latency(scenario: &Path, seconds: f64) -> Result<LatencySampl
         trace: false,
         shield: cdpr_net::Switch::On,
     })?;
+    let recorder = if record {
+        Some(crate::rec::ZenohRecorder::start(
+            crate::rec::RecorderOptions {
+                connect: fleet.endpoints.clone(),
+                client: false,
+                info: cdpr_record::RunInfo {
+                    prefix: fleet.prefix.clone(),
+                    mode: "distributed".into(),
+                    scenario_toml: Some(toml::to_string(&value)?),
+                    ..Default::default()
+                },
+                out: Some(dir.join("bench.mcap")),
+                view: None,
+            },
+        )?)
+    } else {
+        None
+    };
     let status = fleet.wait_for_sim()?;
     fleet.shutdown();
+    let report = recorder.map(|r| r.stop(None)).transpose()?;
     if !status.success() {
         bail!("the sim node failed ({status})");
     }
@@ -54,7 +80,7 @@ pub fn distributed_latency(scenario: &Path, seconds: f64) -> Result<LatencySampl
         .context("the sim wrote no latency samples")?;
     let _ = std::fs::remove_dir_all(&fleet.dir);
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(serde_json::from_str(&lat)?)
+    Ok((serde_json::from_str(&lat)?, report))
 }
 
 /// Raw Zenoh round trips (us) of a `bytes`-long message between this process and a `cdpr
@@ -187,36 +213,43 @@ pub struct WireSizes {
     pub applied: usize,
 }
 
+/// The loop's own messages as they go on the wire (a state, a command, an applied velocity),
+/// with every number at full precision as in a run.
+pub fn wire_messages(scenario: &Scenario) -> Result<[Vec<u8>; 3]> {
+    let v = DVec2::new(0.061_234_567_8, -0.012_345_678_9);
+    let t = 1_765_681_234.521_234;
+    let state = World::from_scenario(scenario)?.snapshot();
+    let command = BaseCommand {
+        schema: SCHEMA_VERSION,
+        base_id: 1,
+        seq: 123_456,
+        stamp_s: t,
+        valid_until_s: 1_765_681_234.561_234,
+        v_mps: v,
+        state_seq: 123_456,
+        compute_us: 205.123,
+    };
+    let applied = AppliedVelocity {
+        schema: SCHEMA_VERSION,
+        base_id: 1,
+        state_seq: 123_456,
+        cmd_seq: 123_456,
+        cmd_state_seq: 123_456,
+        v_mps: v,
+        compute_us: 205.123,
+        t_apply_s: t,
+    };
+    Ok([state.to_json(), command.to_json(), applied.to_json()])
+}
+
 impl WireSizes {
-    /// The sizes in `scenario`, with every number at full precision as in a run.
+    /// The sizes in `scenario` ([`wire_messages`]).
     pub fn of(scenario: &Scenario) -> Result<Self> {
-        let v = DVec2::new(0.061_234_567_8, -0.012_345_678_9);
-        let t = 1_765_681_234.521_234;
-        let state = World::from_scenario(scenario)?.snapshot();
-        let command = BaseCommand {
-            schema: SCHEMA_VERSION,
-            base_id: 1,
-            seq: 123_456,
-            stamp_s: t,
-            valid_until_s: 1_765_681_234.561_234,
-            v_mps: v,
-            state_seq: 123_456,
-            compute_us: 205.123,
-        };
-        let applied = AppliedVelocity {
-            schema: SCHEMA_VERSION,
-            base_id: 1,
-            state_seq: 123_456,
-            cmd_seq: 123_456,
-            cmd_state_seq: 123_456,
-            v_mps: v,
-            compute_us: 205.123,
-            t_apply_s: t,
-        };
+        let [state, command, applied] = wire_messages(scenario)?;
         Ok(Self {
-            state: state.to_json().len(),
-            command: command.to_json().len(),
-            applied: applied.to_json().len(),
+            state: state.len(),
+            command: command.len(),
+            applied: applied.len(),
         })
     }
 }
@@ -354,4 +387,107 @@ mod tests {
         assert_eq!(stamped(7, 0.0, 3).len(), 16);
         assert_eq!(unstamp(&m[..15]), None);
     }
+}
+
+/// What [`recorder_load`] measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RecorderLoad {
+    /// CDPRs whose traffic was published.
+    pub cdprs: usize,
+    /// Messages published (a state, four commands, four applied velocities and a telemetry
+    /// message per CDPR and control period, the sizes of a run).
+    pub published: u64,
+    /// Messages the recorder received and wrote.
+    pub recorded: u64,
+    /// Its largest backlog, messages.
+    pub max_backlog: u64,
+    /// The file's size, bytes.
+    pub bytes: u64,
+    /// Seconds of traffic.
+    pub seconds: f64,
+}
+
+/// A recorder ([`crate::rec::ZenohRecorder`]) under the traffic of `cdprs` CDPRs at the
+/// control period for `seconds`, published from another Zenoh session: how many messages it
+/// wrote of those published. Each CDPR's keys lie under one prefix the recorder subscribes to,
+/// so they are recorded as they travelled, without a scene (the scene is drawn for one CDPR).
+pub fn recorder_load(scenario: &Scenario, cdprs: usize, seconds: f64) -> Result<RecorderLoad> {
+    use cdpr_proto::keys::Keys;
+    let ports = free_ports(1)?;
+    let prefix = format!("cdpr/load-{}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("cdpr-load-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let file = dir.join("load.mcap");
+    let period = Duration::from_secs_f64(scenario.params.sim.control_period_s);
+    let [state, command, applied] = wire_messages(scenario)?;
+    // A telemetry message is about as long as a state with its eight velocities.
+    let telemetry = state.clone();
+    let (published, report) = cdpr_net::block_on(async {
+        let net = cdpr_net::NetConfig {
+            prefix: prefix.clone(),
+            listen: vec![loopback(ports[0])],
+            gossip: false,
+            ..cdpr_net::NetConfig::default().with_env()?
+        };
+        let session = net.open().await?;
+        let recorder = crate::rec::ZenohRecorder::start(crate::rec::RecorderOptions {
+            connect: vec![loopback(ports[0])],
+            client: false,
+            info: cdpr_record::RunInfo {
+                prefix: prefix.clone(),
+                mode: "bench".into(),
+                ..Default::default()
+            },
+            out: Some(file.clone()),
+            view: None,
+        })?;
+        // Let the link come up.
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let mut messages: Vec<(zenoh::pubsub::Publisher<'static>, Vec<u8>)> = Vec::new();
+        for k in 0..cdprs {
+            let keys = Keys::new(&format!("{prefix}/cdpr-{k}"))?;
+            messages.push((
+                cdpr_net::publisher(&session, keys.state()).await?,
+                state.clone(),
+            ));
+            for id in 1..=4u8 {
+                messages.push((
+                    cdpr_net::publisher(&session, keys.command(id)).await?,
+                    command.clone(),
+                ));
+                messages.push((
+                    cdpr_net::publisher(&session, keys.applied(id)).await?,
+                    applied.clone(),
+                ));
+            }
+            messages.push((
+                cdpr_net::publisher(&session, keys.telemetry()).await?,
+                telemetry.clone(),
+            ));
+        }
+        let start = Instant::now();
+        let mut tick = tokio::time::interval(period);
+        let mut published = 0u64;
+        while start.elapsed().as_secs_f64() < seconds {
+            tick.tick().await;
+            for (p, payload) in &messages {
+                p.put(payload.clone()).await.map_err(anyhow::Error::msg)?;
+                published += 1;
+            }
+        }
+        // Let the last messages arrive before the recorder stops.
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let report = recorder.stop(None)?;
+        session.close().await.map_err(anyhow::Error::msg)?;
+        anyhow::Ok((published, report))
+    })??;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(RecorderLoad {
+        cdprs,
+        published,
+        recorded: report.stats.total(),
+        max_backlog: report.max_backlog,
+        bytes: report.stats.bytes,
+        seconds,
+    })
 }

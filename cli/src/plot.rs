@@ -529,3 +529,41 @@ pub fn training_curves(runs: &[cdpr_train::record::TrainSummary]) -> String {
     svg += "</svg>\n";
     svg
 }
+
+/// A summary of a measured trajectory alone (a recording that holds no run summary: a recorder
+/// that joined a running system): tracking figures from the measured MP; no contact counts
+/// (the plot shows none).
+pub fn summary_of_trace(scenario: &Scenario, trace: &[TracePoint], mode: &str) -> Summary {
+    let path = scenario.path();
+    let cross: Vec<f64> = trace
+        .iter()
+        .map(|p| path.project_xy(p.mp.truncate()).0)
+        .collect();
+    let n = cross.len().max(1) as f64;
+    let final_error_m = trace.last().map_or(f64::INFINITY, |p| {
+        (p.mp.truncate() - path.end().truncate()).length()
+    });
+    Summary {
+        scenario: scenario.name.clone(),
+        mode: mode.to_string(),
+        controller: "recorded".into(),
+        duration_s: trace.last().map_or(0.0, |p| p.t_s) - trace.first().map_or(0.0, |p| p.t_s),
+        periods: trace.len() as u64,
+        collisions: Default::default(),
+        min_clearance_m: Default::default(),
+        tracking_rms_m: (cross.iter().map(|c| c * c).sum::<f64>() / n).sqrt(),
+        max_cross_track_m: cross.iter().copied().fold(0.0, f64::max),
+        final_error_m,
+        reached_goal: final_error_m < cdpr_sim::run::GOAL_TOLERANCE_M,
+        max_base_speed_mps: 0.0,
+        mp_passed_over_obstacle: false,
+        slack_cable_periods: 0,
+        max_cable_stretch_m: 0.0,
+        min_mp_height_m: trace.iter().map(|p| p.mp.z).fold(f64::INFINITY, f64::min),
+        ttc_infeasible_periods: 0,
+        shield_active_periods: 0,
+        shield_infeasible_periods: 0,
+        shield_max_correction_mps: 0.0,
+        shield_mean_correction_mps: 0.0,
+    }
+}

@@ -88,7 +88,13 @@ fn run_needs_a_mode_and_a_readable_scenario() {
 
 #[test]
 fn bench_prints_the_timing_figures() {
-    let out = cdpr(&["bench", "--scenario", "scenarios/straight.toml"]);
+    let out = cdpr(&[
+        "bench",
+        "--scenario",
+        "scenarios/straight.toml",
+        "--network-s",
+        "5",
+    ]);
     assert!(
         out.status.success(),
         "{}",
@@ -96,6 +102,19 @@ fn bench_prints_the_timing_figures() {
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(v["shield_solved_periods"].as_u64().unwrap() > 0, "{v}");
+    // The network figures, with and without a recorder, and the recorder under load.
+    let net = &v; // the network figures sit at the top level
+    for k in ["e2e_latency_us", "e2e_latency_with_recording_us"] {
+        assert!(net[k]["p50"].as_f64().unwrap() > 0.0, "{k}: {net}");
+    }
+    assert!(net["recording"]["recorded"].as_u64().unwrap() > 0, "{net}");
+    assert_eq!(
+        net["recording"]["recorded"], net["recording"]["received"],
+        "every sample received is written: {net}"
+    );
+    let load = &net["recorder_10_cdprs"];
+    assert!(load["published"].as_u64().unwrap() > 0, "{net}");
+    assert!(load["recorded"].as_u64().unwrap() > 0, "{net}");
     for k in [
         "ttc_solve_us",
         "coordinator_cycle_us",

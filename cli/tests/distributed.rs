@@ -270,6 +270,7 @@ fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
         dir: dir.clone(),
         prefix: prefix.clone(),
         sim_endpoint: ep(ports[5]),
+        endpoints: ports.iter().map(|p| ep(*p)).collect(),
     };
     let net = |k: usize| cdpr::launch::mesh_args(&prefix, &ports, k);
     for id in 1..=4 {

@@ -13,7 +13,7 @@ use cdpr_sim::run::{Control, Progress, Recorder, ShieldReport, Summary, run_scen
 use cdpr_base_agent::{AgentConfig, AgentCore};
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::keys::Role;
-use cdpr_proto::msg::{BaseCommand, SCHEMA_VERSION};
+use cdpr_proto::msg::{BaseCommand, BaseStatus, SCHEMA_VERSION, StateSnapshot};
 
 use cdpr_coordinator::avoidance::AvoidanceController;
 use cdpr_coordinator::shield::ShieldStatus;
@@ -78,6 +78,22 @@ pub fn run_with(
     run_with_shield(scenario, avoidance, true, keep_trace, progress)
 }
 
+/// What an in-process run shows an observer each period: what a distributed run would have
+/// published (the recorder's input).
+pub struct Period<'a> {
+    /// The measured state the coordinator answered.
+    pub state: &'a StateSnapshot,
+    /// What the coordinator computed.
+    pub out: &'a CycleOutput,
+    /// The four commands, as the agents received them.
+    pub commands: &'a [BaseCommand; NUM_BASES],
+    /// The agents' status, every [`STATUS_EVERY`] periods (as the agents publish it).
+    pub statuses: Option<[BaseStatus; NUM_BASES]>,
+}
+
+/// An agent publishes its status every this many ticks while running (`cdpr-base-agent`).
+pub const STATUS_EVERY: u64 = 5;
+
 /// Runs a scenario with sim and coordinator in this process, with any avoidance controller,
 /// the safety shield on or off.
 pub fn run_with_shield(
@@ -86,6 +102,18 @@ pub fn run_with_shield(
     shield: bool,
     keep_trace: bool,
     progress: impl FnMut(&Progress),
+) -> Result<InProcessRun, SimError> {
+    run_observed(scenario, avoidance, shield, keep_trace, progress, |_| {})
+}
+
+/// [`run_with_shield`], showing `observe` every period.
+pub fn run_observed(
+    scenario: &Scenario,
+    avoidance: Option<Box<dyn AvoidanceController>>,
+    shield: bool,
+    keep_trace: bool,
+    progress: impl FnMut(&Progress),
+    mut observe: impl FnMut(&Period),
 ) -> Result<InProcessRun, SimError> {
     let mut coord = Coordinator::for_scenario_with(scenario, avoidance).with_shield(shield);
     let name = coord.controller_name().to_string();
@@ -108,6 +136,7 @@ pub fn run_with_shield(
             cycles.push(out);
             seq += 1;
             let t = measured.t_s;
+            let mut sent = [None; NUM_BASES];
             let commands = std::array::from_fn(|i| {
                 let a = &mut agents[i];
                 a.on_state(t);
@@ -124,7 +153,16 @@ pub fn run_with_shield(
                 // The coordinator's commands are always valid; a refusal would be a bug, and
                 // the agent then holds its last command (or stops), as it would on the robot.
                 let _ = a.on_command(cmd, t);
+                sent[i] = Some(cmd);
                 a.tick(t, period)
+            });
+            let statuses =
+                (seq % STATUS_EVERY == 0).then(|| std::array::from_fn(|i| agents[i].status(t)));
+            observe(&Period {
+                state: measured,
+                out: &out,
+                commands: &sent.map(|c| c.expect("every base got its command")),
+                statuses,
             });
             Control {
                 commands,

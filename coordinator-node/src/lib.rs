@@ -126,24 +126,7 @@ impl Node {
         };
         let (commands, telemetry) = if missing.is_empty() {
             let out = self.coord.cycle(&snap);
-            (
-                out.commands,
-                Telemetry {
-                    schema: SCHEMA_VERSION,
-                    state_seq: snap.seq,
-                    t_s: snap.t_s,
-                    target: out.target.p,
-                    alpha: out.alpha,
-                    v_ttc_mps: out.ttc.v_mps,
-                    v_oac_mps: out.v_oac,
-                    commands_mps: out.commands,
-                    shield_correction_mps: std::array::from_fn(|i| out.commands[i] - out.fused[i]),
-                    shield: out.shield.status.name().to_string(),
-                    ttc_status: format!("{:?}", out.ttc.status).to_lowercase(),
-                    holding: None,
-                    cycle_us: out.cycle_us,
-                },
-            )
+            (out.commands, out.telemetry(&snap))
         } else {
             let why = format!("holding still: {} missing", missing.join(", "));
             (

@@ -20,7 +20,7 @@ use cdpr_oac::lead::lead_by;
 use cdpr_oac::over::OverChoice;
 use cdpr_oac::{ACTION_DIM, build_state};
 use cdpr_proto::frames::{clamp_norm, to_mp_frame};
-use cdpr_proto::msg::StateSnapshot;
+use cdpr_proto::msg::{SCHEMA_VERSION, StateSnapshot, Telemetry};
 use cdpr_proto::scenario::Scenario;
 use cdpr_proto::{NUM_BASES, Params};
 use glam::DVec2;
@@ -55,6 +55,27 @@ pub struct CycleOutput {
     pub v_oac: [DVec2; NUM_BASES],
     /// Wall time of the whole period (target, TTC, OAC, fusion), us.
     pub cycle_us: f64,
+}
+
+impl CycleOutput {
+    /// The telemetry message of this period, answering `snap`.
+    pub fn telemetry(&self, snap: &StateSnapshot) -> Telemetry {
+        Telemetry {
+            schema: SCHEMA_VERSION,
+            state_seq: snap.seq,
+            t_s: snap.t_s,
+            target: self.target.p,
+            alpha: self.alpha,
+            v_ttc_mps: self.ttc.v_mps,
+            v_oac_mps: self.v_oac,
+            commands_mps: self.commands,
+            shield_correction_mps: std::array::from_fn(|i| self.commands[i] - self.fused[i]),
+            shield: self.shield.status.name().to_string(),
+            ttc_status: format!("{:?}", self.ttc.status).to_lowercase(),
+            holding: None,
+            cycle_us: self.cycle_us,
+        }
+    }
 }
 
 /// The coordinator's control logic, free of any networking.

@@ -183,6 +183,9 @@ impl NetConfig {
             "scouting/gossip/autoconnect_strategy",
             "\"greater-zid\"".into(),
         )?;
+        // Every sample carries its publisher's timestamp (a recorder keeps it as the message's
+        // publish time).
+        set(&mut c, "timestamping/enabled", "true".into())?;
         set(&mut c, "transport/link/tx/lease", self.lease_ms.to_string())?;
         set(
             &mut c,

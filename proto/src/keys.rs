@@ -50,6 +50,40 @@ impl Role {
     }
 }
 
+/// What a key carries ([`Keys::kind_of`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum KeyKind {
+    /// [`Keys::state`].
+    State,
+    /// [`Keys::command`] of a base.
+    Command(u8),
+    /// [`Keys::applied`] of a base.
+    Applied(u8),
+    /// [`Keys::status`] of a base.
+    Status(u8),
+    /// [`Keys::obstacle`].
+    Obstacle(u32),
+    /// [`Keys::telemetry`].
+    Telemetry,
+    /// Anything else under the prefix.
+    Other,
+}
+
+impl KeyKind {
+    /// The name of the payload's type (the schema name of its recorded channel).
+    pub fn payload_type(self) -> &'static str {
+        match self {
+            KeyKind::State => "StateSnapshot",
+            KeyKind::Command(_) => "BaseCommand",
+            KeyKind::Applied(_) => "AppliedVelocity",
+            KeyKind::Status(_) => "BaseStatus",
+            KeyKind::Obstacle(_) => "ObstacleState",
+            KeyKind::Telemetry => "Telemetry",
+            KeyKind::Other => "Unknown",
+        }
+    }
+}
+
 /// The key expressions of one CDPR.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Keys {
@@ -133,6 +167,31 @@ impl Keys {
         format!("{}/alive/**", self.prefix)
     }
 
+    /// Every key of this CDPR (a subscription: a recorder's).
+    pub fn all(&self) -> String {
+        format!("{}/**", self.prefix)
+    }
+
+    /// What a key of this CDPR carries (`None` for a key under another prefix).
+    pub fn kind_of(&self, key: &str) -> Option<KeyKind> {
+        let rest = key.strip_prefix(&self.prefix)?.strip_prefix('/')?;
+        let parts: Vec<&str> = rest.split('/').collect();
+        let base = |s: &str| {
+            s.parse::<u8>()
+                .ok()
+                .filter(|id| (1..=NUM_BASES as u8).contains(id))
+        };
+        Some(match parts.as_slice() {
+            ["state"] => KeyKind::State,
+            ["telemetry", "coordinator"] => KeyKind::Telemetry,
+            ["base", id, "cmd"] => base(id).map_or(KeyKind::Other, KeyKind::Command),
+            ["base", id, "applied"] => base(id).map_or(KeyKind::Other, KeyKind::Applied),
+            ["base", id, "status"] => base(id).map_or(KeyKind::Other, KeyKind::Status),
+            ["obstacle", id] => id.parse().map_or(KeyKind::Other, KeyKind::Obstacle),
+            _ => KeyKind::Other,
+        })
+    }
+
     /// The role a liveliness key belongs to, if it is one of this CDPR's.
     pub fn role_of(&self, key: &str) -> Option<Role> {
         let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/alive/")?;
@@ -160,6 +219,22 @@ mod tests {
         assert_eq!(k.role_of("cdpr/lab-b/alive/sim"), None);
         assert_eq!(k.role_of("cdpr/lab-a/alive/base/9"), None);
         assert_eq!(Role::all().len(), 6);
+    }
+
+    #[test]
+    fn every_key_has_its_kind() {
+        let k = Keys::new("cdpr/lab-a").unwrap();
+        assert_eq!(k.kind_of(&k.state()), Some(KeyKind::State));
+        assert_eq!(k.kind_of(&k.command(3)), Some(KeyKind::Command(3)));
+        assert_eq!(k.kind_of(&k.applied(4)), Some(KeyKind::Applied(4)));
+        assert_eq!(k.kind_of(&k.status(1)), Some(KeyKind::Status(1)));
+        assert_eq!(k.kind_of(&k.obstacle(17)), Some(KeyKind::Obstacle(17)));
+        assert_eq!(k.kind_of(&k.telemetry()), Some(KeyKind::Telemetry));
+        assert_eq!(k.kind_of("cdpr/lab-a/base/9/cmd"), Some(KeyKind::Other));
+        assert_eq!(k.kind_of("cdpr/lab-a/x"), Some(KeyKind::Other));
+        assert_eq!(k.kind_of("cdpr/lab-b/state"), None);
+        assert_eq!(k.kind_of("cdpr/lab-ab/state"), None);
+        assert_eq!(k.all(), "cdpr/lab-a/**");
     }
 
     #[test]
