@@ -130,15 +130,15 @@ fn main() -> Result<()> {
                 )?);
             }
             let mut recorder = if recording.record.is_some() || recording.view.is_some() {
-                let info = cdpr_record::RunInfo {
-                    prefix: cdpr_proto::keys::DEFAULT_PREFIX.into(),
-                    mode: "in-process".into(),
-                    controller: Some(controller.name().into()),
-                    model: Some(model.display().to_string()),
-                    shield: Some(shield.is_on()),
-                    clock: Some("lockstep".into()),
-                    scenario_toml: Some(std::fs::read_to_string(&scenario_path)?),
-                };
+                let info = rec::launched_run(
+                    cdpr_proto::keys::DEFAULT_PREFIX,
+                    "in-process",
+                    controller.name(),
+                    &model,
+                    shield.is_on(),
+                    "lockstep",
+                    &scenario_path,
+                )?;
                 let view = rec::start_view(recording.view)?;
                 Some(rec::RunRecorder::new(
                     &info,
@@ -535,15 +535,15 @@ fn run_distributed(
         fleet.prefix, fleet.sim_endpoint
     );
     let recorder = if recording.record.is_some() || recording.view.is_some() {
-        let info = cdpr_record::RunInfo {
-            prefix: fleet.prefix.clone(),
-            mode: "distributed".into(),
-            controller: Some(controller.into()),
-            model: Some(model.display().to_string()),
-            shield: Some(shield.is_on()),
-            clock: Some(clock.as_str().into()),
-            scenario_toml: Some(std::fs::read_to_string(scenario_path)?),
-        };
+        let info = rec::launched_run(
+            &fleet.prefix,
+            "distributed",
+            controller,
+            model,
+            shield.is_on(),
+            clock.as_str(),
+            scenario_path,
+        )?;
         Some(rec::ZenohRecorder::start(rec::RecorderOptions {
             connect: fleet.endpoints.clone(),
             client: false,

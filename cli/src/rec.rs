@@ -40,6 +40,31 @@ pub fn now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// The description of a run this binary launches (`cdpr run`, `cdpr demo`), with its
+/// scenario's text.
+pub fn launched_run(
+    prefix: &str,
+    mode: &str,
+    controller: &str,
+    model: &Path,
+    shield: bool,
+    clock: &str,
+    scenario: &Path,
+) -> Result<RunInfo> {
+    Ok(RunInfo {
+        prefix: prefix.into(),
+        mode: mode.into(),
+        controller: Some(controller.into()),
+        model: Some(model.display().to_string()),
+        shield: Some(shield),
+        clock: Some(clock.into()),
+        scenario_toml: Some(
+            std::fs::read_to_string(scenario)
+                .with_context(|| format!("cannot read {}", scenario.display()))?,
+        ),
+    })
+}
+
 /// Starts the live view on `port` of every interface of the loopback (`--view`).
 pub fn start_view(port: Option<u16>) -> Result<Option<LiveView>> {
     port.map(|p| {
@@ -56,7 +81,6 @@ pub fn start_view(port: Option<u16>) -> Result<Option<LiveView>> {
 /// Records an in-process run period by period.
 pub struct RunRecorder {
     rec: Recording,
-    keys: Keys,
     base_ns: u64,
     error: Option<anyhow::Error>,
 }
@@ -66,7 +90,6 @@ impl RunRecorder {
     pub fn new(info: &RunInfo, path: Option<&Path>, view: Option<LiveView>) -> Result<Self> {
         let rec = Recording::new(info, path, view)?;
         Ok(Self {
-            keys: rec.keys().clone(),
             rec,
             base_ns: now_ns(),
             error: None,
@@ -75,15 +98,16 @@ impl RunRecorder {
 
     fn try_period(&mut self, p: &Period) -> Result<()> {
         let ns = self.base_ns + (p.state.t_s * 1e9).round() as u64;
-        self.rec.value(&self.keys.state(), p.state, ns)?;
+        let keys = self.rec.keys().clone();
+        self.rec.value(&keys.state(), p.state, ns)?;
         for c in p.commands {
-            self.rec.value(&self.keys.command(c.base_id), c, ns)?;
+            self.rec.value(&keys.command(c.base_id), c, ns)?;
         }
         self.rec
-            .value(&self.keys.telemetry(), &p.out.telemetry(p.state), ns)?;
+            .value(&keys.telemetry(), &p.out.telemetry(p.state), ns)?;
         if let Some(st) = &p.statuses {
             for s in st {
-                self.rec.value(&self.keys.status(s.base_id), s, ns)?;
+                self.rec.value(&keys.status(s.base_id), s, ns)?;
             }
         }
         Ok(())

@@ -1,5 +1,5 @@
-//! Recordings made by the `cdpr` binary: a lockstep run replayed to the bit, drawn from the
-//! file; and the standalone recorder joined to a publishing peer, finished by Ctrl-C and
+//! Recordings made by the `cdpr` binary: lockstep runs (in process and distributed) replayed to
+//! the bit, drawn from the file; and the standalone recorder joined to a publishing peer, finished by Ctrl-C and
 //! killed mid-chunk.
 
 use std::path::{Path, PathBuf};
@@ -75,6 +75,40 @@ fn a_lockstep_recording_replays_to_the_bit_and_draws() {
     ok(cdpr().arg("plot").arg(&file).arg("--out").arg(&fig));
     let svg = std::fs::read_to_string(&fig).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("low-obstacle"));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_distributed_lockstep_recording_replays_to_the_bit() {
+    let d = dir("distributed");
+    let file = d.join("ls.mcap");
+    let args = ["run", "scenarios/low-obstacle.toml", "--distributed"];
+    ok(cdpr()
+        .args(args)
+        .args(["--clock", "lockstep", "--record"])
+        .arg(&file));
+    let run = RecordedRun::open(&file).unwrap();
+    assert_eq!(run.info.mode, "distributed");
+    // Every process's messages are there: the sim's states, the coordinator's commands and
+    // telemetry, the agents' applied velocities and status.
+    let counts = run.counts();
+    let prefix = &run.info.prefix;
+    for key in [
+        "state",
+        "base/1/cmd",
+        "base/4/applied",
+        "base/2/status",
+        "telemetry/coordinator",
+    ] {
+        assert!(
+            counts.get(&format!("{prefix}/{key}")).copied().unwrap_or(0) > 0,
+            "{key}: {counts:?}"
+        );
+    }
+    let out = ok(cdpr().arg("replay").arg(&file));
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(r["compared"].as_u64().unwrap() > 3000, "{r}");
+    assert_eq!(r["identical"], r["compared"], "{r}");
     let _ = std::fs::remove_dir_all(&d);
 }
 
