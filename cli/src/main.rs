@@ -161,16 +161,7 @@ fn main() -> Result<()> {
                 },
             )?;
             if let Some(r) = recorder {
-                let stats = r.finish(&serde_json::to_string(&out.summary)?)?;
-                if let Some(p) = &stats.path {
-                    eprintln!(
-                        "recording: {} ({} messages, {} derived, {} bytes)",
-                        p.display(),
-                        stats.total(),
-                        stats.derived,
-                        stats.bytes
-                    );
-                }
+                rec::report(&r.finish(&serde_json::to_string(&out.summary)?)?, None);
             }
             if let Some(p) = &trace {
                 write(
@@ -404,8 +395,7 @@ fn main() -> Result<()> {
             scenario,
             per_period,
         } => {
-            let run = rec::open(&recording)?;
-            let scenario = rec::recording_scenario(&run, scenario.as_deref())?;
+            let (run, scenario) = rec::open(&recording, scenario.as_deref())?;
             let controller = match controller {
                 Some(c) => c,
                 None => match run.info.controller.as_deref() {
@@ -442,8 +432,7 @@ fn main() -> Result<()> {
             out,
             scenario,
         } => {
-            let run = rec::open(&recording)?;
-            let scenario = rec::recording_scenario(&run, scenario.as_deref())?;
+            let (run, scenario) = rec::open(&recording, scenario.as_deref())?;
             let trace = rec::trace_of(&run)?;
             let summary = match &run.summary_json {
                 Some(j) => serde_json::from_str(j).context("the recording's summary")?,
@@ -573,16 +562,7 @@ fn run_distributed(
         };
     if let Some(r) = recorder {
         let report = r.stop(Some(json.clone()))?;
-        if let Some(p) = &report.stats.path {
-            eprintln!(
-                "recording: {} ({} messages received, {} recorded, {} derived, {} bytes)",
-                p.display(),
-                report.received,
-                report.stats.total(),
-                report.stats.derived,
-                report.stats.bytes
-            );
-        }
+        rec::report(&report.stats, Some(report.received));
     }
     if let Some(p) = trace_path {
         write(p, &serde_json::to_string(&trace)?)?;

@@ -396,8 +396,23 @@ pub fn replay(
     Ok(r)
 }
 
+/// Says on stderr where a recording went and what it holds (`received`: the samples a Zenoh
+/// recorder was given).
+pub fn report(stats: &RecordStats, received: Option<u64>) {
+    if let Some(p) = &stats.path {
+        let received = received.map_or(String::new(), |n| format!("{n} messages received, "));
+        eprintln!(
+            "recording: {} ({received}{} recorded, {} derived, {} bytes)",
+            p.display(),
+            stats.total(),
+            stats.derived,
+            stats.bytes
+        );
+    }
+}
+
 /// The scenario of a recording: `explicit` if given, else the one it holds.
-pub fn recording_scenario(run: &RecordedRun, explicit: Option<&Path>) -> Result<Scenario> {
+fn recording_scenario(run: &RecordedRun, explicit: Option<&Path>) -> Result<Scenario> {
     match explicit {
         Some(p) => Ok(Scenario::from_file(p)?),
         None => match run.info.scenario() {
@@ -452,7 +467,11 @@ pub fn wait_recording(rec: &ZenohRecorder, duration: Option<Duration>) {
     eprintln!();
 }
 
-/// Reads a recording, with the file named in the error.
-pub fn open(path: &Path) -> Result<RecordedRun> {
-    RecordedRun::open(path).with_context(|| format!("cannot read the recording {}", path.display()))
+/// Reads a recording (the file named in the error) and its scenario: `scenario` if given, else
+/// the one it holds.
+pub fn open(path: &Path, scenario: Option<&Path>) -> Result<(RecordedRun, Scenario)> {
+    let run = RecordedRun::open(path)
+        .with_context(|| format!("cannot read the recording {}", path.display()))?;
+    let scenario = recording_scenario(&run, scenario)?;
+    Ok((run, scenario))
 }

@@ -31,59 +31,33 @@ pub const SLACK_DRAWN_M: f64 = 0.001;
 /// sees it (a scene entity lasts until replaced).
 const PATH_EVERY: u64 = 50;
 
-/// One derived message: its channel, schema and encoded payload.
+/// One derived message: its channel and encoded payload (the channel's schema is
+/// [`topics::derived_spec`], built once).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Derived {
     /// Channel ([`crate::topics`]).
     pub topic: &'static str,
-    /// Schema name.
-    pub schema_name: String,
-    /// Schema encoding (`protobuf` or `jsonschema`).
-    pub schema_encoding: &'static str,
-    /// Schema data.
-    pub schema: Vec<u8>,
-    /// Message encoding (`protobuf` or `json`).
-    pub encoding: &'static str,
     /// The payload.
     pub data: Vec<u8>,
 }
 
 impl Derived {
     /// Its channel's declaration.
-    pub fn spec(&self) -> topics::ChannelSpec<'_> {
-        topics::ChannelSpec {
-            topic: self.topic,
-            schema_name: &self.schema_name,
-            schema_encoding: self.schema_encoding,
-            schema: &self.schema,
-            encoding: self.encoding,
-        }
+    pub fn spec(&self) -> topics::ChannelSpec<'static> {
+        topics::derived_spec(self.topic)
     }
 }
 
 fn protobuf<T: Encode>(topic: &'static str, msg: &T) -> Derived {
-    let schema = T::get_schema().expect("Foxglove's schemas declare themselves");
     let mut data = Vec::with_capacity(msg.encoded_len().unwrap_or(1024));
     msg.encode(&mut data)
         .expect("a Vec grows as the encoder needs");
-    Derived {
-        topic,
-        schema_name: schema.name.clone(),
-        schema_encoding: "protobuf",
-        schema: schema.data.to_vec(),
-        encoding: "protobuf",
-        data,
-    }
+    Derived { topic, data }
 }
 
 fn series(topic: &'static str, value: serde_json::Value) -> Derived {
-    let (schema_name, schema) = topics::series_schema(topic);
     Derived {
         topic,
-        schema_name,
-        schema_encoding: "jsonschema",
-        schema,
-        encoding: "json",
         data: value.to_string().into_bytes(),
     }
 }

@@ -75,6 +75,66 @@ fn props(numbers: &[&str], per_base: &[&str], strings: &[&str]) -> serde_json::V
     json!(m)
 }
 
+/// A channel's declaration that owns its schema.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct OwnedSpec {
+    topic: &'static str,
+    schema_name: String,
+    schema_encoding: &'static str,
+    schema: Vec<u8>,
+    encoding: &'static str,
+}
+
+fn protobuf_spec<T: foxglove::Encode>(topic: &'static str) -> OwnedSpec {
+    let schema = T::get_schema().expect("Foxglove's schemas declare themselves");
+    OwnedSpec {
+        topic,
+        schema_name: schema.name,
+        schema_encoding: "protobuf",
+        schema: schema.data.into_owned(),
+        encoding: "protobuf",
+    }
+}
+
+fn series_spec(topic: &'static str) -> OwnedSpec {
+    let (schema_name, schema) = series_schema(topic);
+    OwnedSpec {
+        topic,
+        schema_name,
+        schema_encoding: "jsonschema",
+        schema,
+        encoding: "json",
+    }
+}
+
+/// The declaration of a derived channel (one of [`DERIVED`]), built on first use.
+///
+/// # Panics
+/// For a topic that is not one of [`DERIVED`] (a bug: the derived channels are this module's).
+pub fn derived_spec(topic: &str) -> ChannelSpec<'static> {
+    static SPECS: std::sync::OnceLock<[OwnedSpec; 5]> = std::sync::OnceLock::new();
+    let specs = SPECS.get_or_init(|| {
+        [
+            protobuf_spec::<foxglove::messages::SceneUpdate>(SCENE),
+            protobuf_spec::<foxglove::messages::FrameTransforms>(TRANSFORMS),
+            series_spec(CONTROL),
+            series_spec(CLEARANCE),
+            series_spec(AGENTS),
+        ]
+    });
+    let s = specs
+        .iter()
+        .find(|s| s.topic == topic)
+        .unwrap_or_else(|| panic!("{topic} is not a derived channel"));
+    ChannelSpec {
+        topic: s.topic,
+        schema_name: &s.schema_name,
+        schema_encoding: s.schema_encoding,
+        schema: &s.schema,
+        encoding: s.encoding,
+    }
+}
+
 /// The JSON schema of a derived series channel ([`CONTROL`], [`CLEARANCE`], [`AGENTS`]).
 pub fn series_schema(topic: &str) -> (String, Vec<u8>) {
     let (name, props) = match topic {

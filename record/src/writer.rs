@@ -177,9 +177,17 @@ impl McapFile {
     }
 }
 
+/// A recorded key: what it carries and its channel's schema, worked out once.
+struct RawKey {
+    kind: KeyKind,
+    schema_name: String,
+    schema: Vec<u8>,
+}
+
 /// A recording being written.
 pub struct Recording {
     keys: Keys,
+    raw: HashMap<String, RawKey>,
     file: Option<McapFile>,
     live: Option<LiveView>,
     deriver: SceneDeriver,
@@ -213,6 +221,7 @@ impl Recording {
         let file = path.map(|p| McapFile::create(p, info)).transpose()?;
         Ok(Self {
             keys,
+            raw: HashMap::new(),
             file,
             live,
             deriver: SceneDeriver::new(&robot, &waypoints),
@@ -221,16 +230,6 @@ impl Recording {
                 ..Default::default()
             },
         })
-    }
-
-    /// The counts so far.
-    pub fn stats(&self) -> &RecordStats {
-        &self.stats
-    }
-
-    /// The live view, if any.
-    pub fn live(&self) -> Option<&LiveView> {
-        self.live.as_ref()
     }
 
     fn emit(&mut self, d: &Derived, log_ns: u64) -> Result<(), RecordError> {
@@ -255,15 +254,25 @@ impl Recording {
         publish_ns: u64,
         receive_ns: u64,
     ) -> Result<(), RecordError> {
-        let kind = self.keys.kind_of(key).unwrap_or(KeyKind::Other);
-        let type_name = kind.payload_type();
-        let schema = topics::raw_schema(type_name);
-        let schema_name = format!("cdpr.{type_name}");
+        if !self.raw.contains_key(key) {
+            let kind = self.keys.kind_of(key).unwrap_or(KeyKind::Other);
+            let type_name = kind.payload_type();
+            self.raw.insert(
+                key.to_string(),
+                RawKey {
+                    kind,
+                    schema_name: format!("cdpr.{type_name}"),
+                    schema: topics::raw_schema(type_name),
+                },
+            );
+        }
+        let raw = &self.raw[key];
+        let (kind, type_name) = (raw.kind, raw.kind.payload_type());
         let spec = ChannelSpec {
             topic: key,
-            schema_name: &schema_name,
+            schema_name: &raw.schema_name,
             schema_encoding: "jsonschema",
-            schema: &schema,
+            schema: &raw.schema,
             encoding: "json",
         };
         if let Some(f) = &mut self.file {
