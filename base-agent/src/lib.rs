@@ -11,7 +11,9 @@
 //!
 //! Lifecycle: `Idle` (no command yet, at rest) -> `Running` -> `Stopping` (decelerating at
 //! `stop_decel_mps2`) -> `Stopped` (at rest); from `Stopped` it resumes only once every peer is back,
-//! the state is fresh and a new, valid command arrives.
+//! the state is fresh and a new, valid command arrives. Nothing is stored for a resume: a
+//! restarted or healed peer rejoins and the run goes on from where the bases stand; a
+//! coordinator whose token comes back starts a new command sequence.
 
 pub mod hardware;
 #[cfg(feature = "node")]
@@ -43,6 +45,11 @@ pub struct AgentConfig {
     /// directly ([`AgentCore::on_state`]) or through the commands, each of which names the
     /// snapshot it was computed from (`state_seq`).
     pub state_timeout_s: f64,
+    /// A command stamped more than this after the agent's time of arrival is refused: the
+    /// agent's clock is behind the coordinator's, and by its own clock it would still apply a
+    /// command past its validity (lab clocks agree to well under a millisecond with PTP or
+    /// chrony), s.
+    pub max_clock_lead_s: f64,
 }
 
 impl Default for AgentConfig {
@@ -53,6 +60,7 @@ impl Default for AgentConfig {
             stop_decel_mps2: 1.0,
             command_timeout_s: 0.10,
             state_timeout_s: 0.10,
+            max_clock_lead_s: 0.005,
         }
     }
 }
@@ -81,6 +89,19 @@ pub enum Rejection {
         seq: u64,
         /// Its validity.
         valid_until_s: f64,
+        /// The agent's time.
+        now_s: f64,
+    },
+    /// Stamped later than its arrival by the agent's clock: the clocks disagree.
+    #[error(
+        "command {seq} from the future: made at {stamp_s:.3} s, arrived at {now_s:.3} s by this \
+         agent's clock (clock skew)"
+    )]
+    Future {
+        /// Its sequence number.
+        seq: u64,
+        /// When it was made, by the coordinator's clock.
+        stamp_s: f64,
         /// The agent's time.
         now_s: f64,
     },
@@ -126,8 +147,11 @@ pub struct AgentCore {
     mode: AgentMode,
     last_seq: u64,
     command: Option<BaseCommand>,
-    last_command_at_s: Option<f64>,
-    last_state_at_s: Option<f64>,
+    /// Time since the last valid command, and since the state was last seen fresh, s: summed
+    /// from the ticks' steps, so that a clock that steps (NTP, a skew) never stretches or cuts a
+    /// time-out. `None`: never.
+    since_command_s: Option<f64>,
+    since_state_s: Option<f64>,
     /// The newest snapshot a command was computed from.
     last_state_seq: u64,
     required_peers: BTreeSet<Role>,
@@ -148,8 +172,8 @@ impl AgentCore {
             mode: AgentMode::Idle,
             last_seq: 0,
             command: None,
-            last_command_at_s: None,
-            last_state_at_s: None,
+            since_command_s: None,
+            since_state_s: None,
             last_state_seq: 0,
             required_peers: peers
                 .into_iter()
@@ -233,6 +257,14 @@ impl AgentCore {
                 last: self.last_seq,
             });
         }
+        if now_s < c.stamp_s - self.config.max_clock_lead_s {
+            self.rejected.future += 1;
+            return Err(Rejection::Future {
+                seq: c.seq,
+                stamp_s: c.stamp_s,
+                now_s,
+            });
+        }
         if now_s > c.valid_until_s {
             self.rejected.stale += 1;
             return Err(Rejection::Stale {
@@ -243,25 +275,30 @@ impl AgentCore {
         }
         self.last_seq = c.seq;
         self.command = Some(c);
-        self.last_command_at_s = Some(now_s);
+        self.since_command_s = Some(0.0);
         // A command computed from a newer snapshot shows that the shared state is moving on; a
         // coordinator that keeps commanding from the same snapshot does not.
         if c.state_seq > self.last_state_seq {
             self.last_state_seq = c.state_seq;
-            self.last_state_at_s = Some(now_s);
+            self.since_state_s = Some(0.0);
         }
         Ok(())
     }
 
-    /// A state snapshot arrived at agent time `now_s` (an agent that subscribes to the state
-    /// itself; without it, the commands' `state_seq` tells the state's freshness).
-    pub fn on_state(&mut self, now_s: f64) {
-        self.last_state_at_s = Some(now_s);
+    /// A state snapshot arrived (an agent that subscribes to the state itself; without it, the
+    /// commands' `state_seq` tells the state's freshness).
+    pub fn on_state(&mut self) {
+        self.since_state_s = Some(0.0);
     }
 
     /// A peer's liveliness token appeared (`alive`) or disappeared.
     pub fn on_peer(&mut self, role: Role, alive: bool) {
         if alive {
+            // A coordinator that (re)appears starts a new sequence of commands: a restarted one
+            // counts from 1 again, and its commands are no replay of the old one's.
+            if role == Role::Coordinator && !self.alive_peers.contains(&role) {
+                self.last_seq = 0;
+            }
             self.alive_peers.insert(role);
         } else {
             self.alive_peers.remove(&role);
@@ -281,11 +318,13 @@ impl AgentCore {
         if let Some(r) = self.required_peers.difference(&self.alive_peers).next() {
             return Some(StopReason::PeerLost(*r));
         }
-        let stale = |t: Option<f64>, limit: f64| t.is_none_or(|t| now_s - t > limit);
-        if stale(self.last_state_at_s, self.config.state_timeout_s) {
+        // "For this long": a time-out of 100 ms lapses on the fifth 20 ms step (the sum of the
+        // steps is rounded, hence the tolerance).
+        let stale = |since: Option<f64>, limit: f64| since.is_none_or(|s| s >= limit - 1e-9);
+        if stale(self.since_state_s, self.config.state_timeout_s) {
             return Some(StopReason::StateStale);
         }
-        if stale(self.last_command_at_s, self.config.command_timeout_s) {
+        if stale(self.since_command_s, self.config.command_timeout_s) {
             return Some(StopReason::CommandLapsed);
         }
         if self.command.is_some_and(|c| now_s > c.valid_until_s) {
@@ -317,7 +356,13 @@ impl AgentCore {
             }
             (None, _) => (DVec2::ZERO, self.config.stop_decel_mps2),
             (Some(reason), mode) => {
-                if mode == AgentMode::Idle && self.applied == DVec2::ZERO && self.last_seq == 0 {
+                let never_moved =
+                    mode == AgentMode::Idle && self.applied == DVec2::ZERO && self.last_seq == 0;
+                if never_moved && *reason == StopReason::Shutdown {
+                    // Asked to shut down before it ever moved: at rest already.
+                    self.mode = AgentMode::Stopped;
+                    self.stop_reason = Some(StopReason::Shutdown);
+                } else if never_moved {
                     // Never moved: stay idle, waiting for everything to come up.
                 } else if mode != AgentMode::Stopped {
                     self.mode = AgentMode::Stopping;
@@ -330,6 +375,13 @@ impl AgentCore {
                 (DVec2::ZERO, self.config.stop_decel_mps2)
             }
         };
+        // The time-outs run on the ticks' steps (a monotonic clock), not on `now_s`.
+        for s in [&mut self.since_command_s, &mut self.since_state_s]
+            .into_iter()
+            .flatten()
+        {
+            *s += dt_s;
+        }
         let target = clamp_norm(target, self.config.v_max_mps);
         let dv = clamp_norm(target - self.applied, accel * dt_s);
         self.applied += dv;

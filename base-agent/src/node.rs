@@ -100,12 +100,43 @@ struct Agent {
     /// Lockstep: the state this agent still has to answer, and when it arrived.
     pending: Option<(u64, f64, Instant)>,
     last_state: (u64, f64),
-    ticks: u64,
     last_tick: Instant,
     /// Every peer's token has been seen at least once.
     seen_every_peer: bool,
     /// Shut down and at rest: the process may end.
     done: bool,
+    /// The refused commands' warnings, rate-limited.
+    refusals: Throttled,
+}
+
+/// A warning printed at most once a second, with the count of those held back: a peer that
+/// floods an agent with bad commands must not make it spend its time writing to stderr (the
+/// status counts every refusal anyway).
+struct Throttled {
+    last: Option<Instant>,
+    held: u64,
+}
+
+impl Throttled {
+    fn note(&mut self, msg: &str) {
+        if self
+            .last
+            .is_some_and(|t| t.elapsed() < Duration::from_secs(1))
+        {
+            self.held += 1;
+            return;
+        }
+        if self.held > 0 {
+            warn(&format!(
+                "{msg} (and {} more refused in the last second)",
+                self.held
+            ));
+        } else {
+            warn(msg);
+        }
+        self.last = Some(Instant::now());
+        self.held = 0;
+    }
 }
 
 impl Agent {
@@ -121,7 +152,7 @@ impl Agent {
     fn on_command(&mut self, bytes: &[u8]) -> Result<()> {
         match self.core.on_command_bytes(bytes, self.now()) {
             Err(e) => {
-                warn(&format!("base {}: {e}", self.id));
+                self.refusals.note(&format!("base {}: {e}", self.id));
                 Ok(())
             }
             // In real time a valid command is applied at once (the timer is only the
@@ -137,7 +168,7 @@ impl Agent {
             return Ok(());
         };
         self.last_state = (st.seq, st.t_s);
-        self.core.on_state(self.now());
+        self.core.on_state();
         self.pending = Some((st.seq, st.t_s, Instant::now()));
         // The command for this state may have overtaken it (it comes from another process).
         self.answer_pending()
@@ -210,10 +241,10 @@ impl Agent {
             Some(m) => m.send(v, state_seq, (cmd_seq, cmd_state_seq), compute_us)?,
             None => self.dry.apply(v, state_seq, cmd_seq, compute_us)?,
         }
-        self.ticks += 1;
-        if self.ticks % 5 == 0 || self.core.mode() != AgentMode::Running {
-            cdpr_net::put_now(&self.status_pub, &self.core.status(t))?;
-        }
+        // Every tick: the status is also the agent's heartbeat, by which the coordinator holds
+        // the formation within a few periods when this agent freezes (a frozen process keeps its
+        // sockets, so its liveliness token lasts until the link's lease runs out).
+        cdpr_net::put_now(&self.status_pub, &self.core.status(t))?;
         let shut_down = self.core.stop_reason() == Some(&crate::StopReason::Shutdown);
         if shut_down && self.core.mode() == AgentMode::Stopped {
             self.done = true;
@@ -274,9 +305,15 @@ async fn run(cli: Cli) -> Result<()> {
         }),
         MotorsKind::DryRun => None,
     };
+    let mut agent_config = file.agent.clone();
+    if lockstep {
+        // In lockstep the agent's clock is the last state it saw, and a command computed from
+        // the next state may overtake that state: no clock to disagree with.
+        agent_config.max_clock_lead_s = f64::INFINITY;
+    }
     let agent = Arc::new(Mutex::new(Agent {
         id,
-        core: AgentCore::new(id, file.agent.clone(), Role::all()),
+        core: AgentCore::new(id, agent_config, Role::all()),
         sim_motors,
         dry: DryRun::default(),
         status_pub: cdpr_net::publisher(&session, keys.status(id)).await?,
@@ -284,10 +321,13 @@ async fn run(cli: Cli) -> Result<()> {
         period_s: cli.period_s,
         pending: None,
         last_state: (0, 0.0),
-        ticks: 0,
         last_tick: Instant::now(),
         seen_every_peer: false,
         done: false,
+        refusals: Throttled {
+            last: None,
+            held: 0,
+        },
     }));
     // Wakes the main loop once the agent has shut down from a callback's tick.
     let finished = Arc::new(tokio::sync::Notify::new());

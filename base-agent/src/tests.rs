@@ -30,7 +30,7 @@ fn cmd(seq: u64, t: f64, v: DVec2) -> BaseCommand {
 fn drive(a: &mut AgentCore, t0: f64, n: u64, v: DVec2, seq0: u64) -> f64 {
     let mut t = t0;
     for k in 0..n {
-        a.on_state(t);
+        a.on_state();
         a.on_command(cmd(seq0 + k, t, v), t).unwrap();
         a.tick(t, DT);
         t += DT;
@@ -43,7 +43,7 @@ fn follows_valid_commands_with_the_acceleration_limit() {
     let mut a = agent();
     assert_eq!(a.mode(), AgentMode::Idle);
     let v = DVec2::new(0.15, 0.0);
-    a.on_state(0.0);
+    a.on_state();
     a.on_command(cmd(1, 0.0, v), 0.0).unwrap();
     // 1 m/s^2 over 20 ms: 0.02 m/s per period.
     assert!((a.tick(0.0, DT) - DVec2::new(0.02, 0.0)).length() < 1e-12);
@@ -55,7 +55,7 @@ fn follows_valid_commands_with_the_acceleration_limit() {
 #[test]
 fn refuses_bad_commands_and_counts_them() {
     let mut a = agent();
-    a.on_state(1.0);
+    a.on_state();
     a.on_command(cmd(5, 1.0, DVec2::new(0.1, 0.0)), 1.0)
         .unwrap();
     // Replayed and older.
@@ -112,7 +112,7 @@ fn an_agent_fed_only_garbage_keeps_still() {
     let mut a = agent();
     let mut t = 0.0;
     for k in 0..100 {
-        a.on_state(t);
+        a.on_state();
         let _ = a.on_command_bytes(b"{\"v_mps\": [1, 1]}", t);
         let _ = a.on_command(cmd(k + 1, t - 1.0, DVec2::new(0.2, 0.0)), t); // all stale
         assert_eq!(a.tick(t, DT), DVec2::ZERO);
@@ -136,7 +136,7 @@ fn stops_within_bound(
     let mut state_seq = 1000;
     while a.applied() != DVec2::ZERO {
         if keep_state {
-            a.on_state(t);
+            a.on_state();
             state_seq += 1;
         }
         if keep_cmds {
@@ -233,7 +233,7 @@ fn resumes_only_with_everything_back_and_a_fresh_command() {
     let mut t = drive(&mut a, 0.0, 20, v, 1);
     a.on_peer(Role::Sim, false);
     for _ in 0..20 {
-        a.on_state(t);
+        a.on_state();
         let _ = a.on_command(cmd(100 + (t * 1000.0) as u64, t, v), t);
         a.tick(t, DT);
         t += DT;
@@ -247,4 +247,70 @@ fn resumes_only_with_everything_back_and_a_fresh_command() {
     let s = a.status(t);
     assert_eq!(s.base_id, 2);
     assert!(s.stop_reason.is_none());
+}
+
+#[test]
+fn a_shutdown_before_any_command_ends_at_rest_at_once() {
+    // Started without its peers, the agent idles; SIGTERM must still end it.
+    let mut a = AgentCore::new(2, AgentConfig::default(), Role::all());
+    assert_eq!(a.tick(0.0, DT), DVec2::ZERO);
+    assert_eq!(a.mode(), AgentMode::Idle);
+    a.shutdown();
+    assert_eq!(a.tick(DT, DT), DVec2::ZERO);
+    assert_eq!(a.mode(), AgentMode::Stopped);
+    assert_eq!(a.stop_reason(), Some(&StopReason::Shutdown));
+}
+
+#[test]
+fn a_clock_behind_or_ahead_never_applies_a_command_past_its_validity() {
+    let v = DVec2::new(0.1, 0.0);
+    // Made at t = 10 s (coordinator's clock), valid for 40 ms, received 1 ms later.
+    let c = |seq| BaseCommand {
+        valid_until_s: 10.04,
+        ..cmd(seq, 10.0, v)
+    };
+    let arrival = 10.001;
+    for (skew_s, expect) in [(0.0, None), (-0.1, Some("future")), (0.1, Some("stale"))] {
+        let mut a = agent();
+        let r = a.on_command(c(1), arrival + skew_s);
+        let got = match r {
+            Ok(()) => None,
+            Err(Rejection::Future { .. }) => Some("future"),
+            Err(Rejection::Stale { .. }) => Some("stale"),
+            Err(e) => panic!("{e}"),
+        };
+        assert_eq!(got, expect, "skew {skew_s}");
+        let counts = a.rejected();
+        assert_eq!(counts.future, (expect == Some("future")) as u64);
+        assert_eq!(counts.stale, (expect == Some("stale")) as u64);
+        if expect.is_some() {
+            a.on_state();
+            assert_eq!(a.tick(arrival + skew_s, DT), DVec2::ZERO, "skew {skew_s}");
+        }
+    }
+}
+
+#[test]
+fn a_restarted_coordinator_starts_a_new_command_sequence() {
+    let mut a = agent();
+    let v = DVec2::new(0.1, 0.0);
+    let t = drive(&mut a, 0.0, 10, v, 500);
+    // The coordinator dies: its token goes; the agent brakes to rest.
+    a.on_peer(Role::Coordinator, false);
+    let mut t = t;
+    while a.mode() != AgentMode::Stopped {
+        a.tick(t, DT);
+        t += DT;
+    }
+    // A new coordinator process counts from 1: refused while the old sequence holds ...
+    assert!(matches!(
+        a.on_command(cmd(1, t, v), t),
+        Err(Rejection::OutOfOrder { .. })
+    ));
+    // ... accepted once its token says it is a new coordinator.
+    a.on_peer(Role::Coordinator, true);
+    a.on_state();
+    a.on_command(cmd(1, t, v), t).unwrap();
+    a.tick(t, DT);
+    assert_eq!(a.mode(), AgentMode::Running);
 }

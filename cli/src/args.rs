@@ -184,6 +184,33 @@ pub enum Command {
         #[command(flatten)]
         rec: RecordArgs,
     },
+    /// A real-time distributed run with a timed fault plan: processes killed, frozen or
+    /// restarted, links delayed, throttled, black-holed or cut, messages lost, a clock skewed
+    /// (docs/FAULTS.md); the summary says, per fault, when each base came to rest and whether
+    /// the run resumed.
+    Chaos {
+        /// Scenario file.
+        scenario: PathBuf,
+        /// The fault plan (TOML `[[fault]]` tables; examples in `faults/`).
+        #[arg(long)]
+        faults: PathBuf,
+        /// Which controller moves the bases (default: `sac`, the committed policy).
+        #[arg(long, value_enum)]
+        controller: Option<ControllerArg>,
+        /// The learned policy for `--controller sac`.
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+        /// The safety shield on every command.
+        #[arg(long, value_enum, default_value_t = Switch::On)]
+        shield: Switch,
+        /// Write the summary JSON here (it is printed on stdout too).
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Draw the bases' speeds and the cables' stretch with the faults marked: SVG, or PNG
+        /// when the name ends in `.png`.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
     /// Join a running system and record every key under its prefix into an MCAP file until
     /// stopped (Ctrl-C finishes the file; docs/RECORDING.md).
     Record {

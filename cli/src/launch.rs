@@ -216,17 +216,77 @@ pub fn node_command(name: &str) -> Result<Command> {
     Ok(c)
 }
 
+/// The six processes of a run, in the launcher's order: the agents, the coordinator, the sim.
+pub const PROCESS_NAMES: [&str; 6] = ["base-1", "base-2", "base-3", "base-4", "coordinator", "sim"];
+
+/// The command of process `k` of a run ([`PROCESS_NAMES`]`[k]`) with its network flags `net`,
+/// the sim writing its summary, events and trace into `dir`; and its niceness.
+pub fn process_command(
+    opts: &Launch,
+    k: usize,
+    net: &[String],
+    dir: &Path,
+) -> Result<(Command, i32)> {
+    match k {
+        0..=3 => {
+            let mut c = node_command("cdpr-base-agent")?;
+            c.args(["--id", &(k + 1).to_string(), "--clock", opts.clock.as_str()]);
+            c.args(net);
+            Ok((c, agent_niceness()))
+        }
+        4 => {
+            let mut c = node_command("cdpr-coordinator")?;
+            c.arg(opts.scenario);
+            c.args([
+                "--controller",
+                opts.controller,
+                "--clock",
+                opts.clock.as_str(),
+                "--shield",
+                opts.shield.as_str(),
+            ]);
+            c.arg("--model").arg(opts.model);
+            c.args(net);
+            Ok((c, 0))
+        }
+        5 => {
+            let mut c = node_command("cdpr-sim")?;
+            c.arg("node").arg(opts.scenario);
+            c.args([
+                "--clock",
+                opts.clock.as_str(),
+                "--controller",
+                opts.controller,
+            ]);
+            c.arg("--summary").arg(dir.join("summary.json"));
+            c.arg("--events").arg(dir.join("events.jsonl"));
+            if opts.trace {
+                c.arg("--trace").arg(dir.join("trace.json"));
+            }
+            c.args(net);
+            c.stdout(std::process::Stdio::null());
+            Ok((c, 0))
+        }
+        _ => bail!("no process {k}: a run has {}", PROCESS_NAMES.len()),
+    }
+}
+
+/// A unique key prefix and a fresh directory for one run's files.
+pub fn run_prefix_and_dir(kind: &str) -> Result<(String, PathBuf)> {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)?
+        .subsec_nanos();
+    let prefix = format!("cdpr/{kind}-{}-{nanos}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("cdpr-{kind}-{}-{nanos}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    Ok((prefix, dir))
+}
+
 impl Fleet {
     /// Starts the six processes.
     pub fn start(opts: &Launch) -> Result<Self> {
         let ports = free_ports(6)?;
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)?
-            .subsec_nanos();
-        let prefix = format!("cdpr/run-{}-{nanos}", std::process::id());
-        let dir = std::env::temp_dir().join(format!("cdpr-run-{}-{nanos}", std::process::id()));
-        std::fs::create_dir_all(&dir)?;
-        let net_args = |k: usize| mesh_args(&prefix, &ports, k);
+        let (prefix, dir) = run_prefix_and_dir("run")?;
         let mut fleet = Fleet {
             procs: Procs::default(),
             dir: dir.clone(),
@@ -234,43 +294,10 @@ impl Fleet {
             sim_endpoint: loopback(ports[5]),
             endpoints: ports.iter().map(|p| loopback(*p)).collect(),
         };
-        for id in 1..=4u8 {
-            let mut c = node_command("cdpr-base-agent")?;
-            c.args(["--id", &id.to_string(), "--clock", opts.clock.as_str()]);
-            c.args(net_args(id as usize - 1));
-            fleet
-                .procs
-                .spawn(format!("base-{id}"), c, agent_niceness())?;
+        for (k, name) in PROCESS_NAMES.iter().enumerate() {
+            let (c, nice) = process_command(opts, k, &mesh_args(&prefix, &ports, k), &dir)?;
+            fleet.procs.spawn(name.to_string(), c, nice)?;
         }
-        let mut c = node_command("cdpr-coordinator")?;
-        c.arg(opts.scenario);
-        c.args([
-            "--controller",
-            opts.controller,
-            "--clock",
-            opts.clock.as_str(),
-            "--shield",
-            opts.shield.as_str(),
-        ]);
-        c.arg("--model").arg(opts.model);
-        c.args(net_args(4));
-        fleet.procs.spawn("coordinator".into(), c, 0)?;
-        let mut c = node_command("cdpr-sim")?;
-        c.arg("node").arg(opts.scenario);
-        c.args([
-            "--clock",
-            opts.clock.as_str(),
-            "--controller",
-            opts.controller,
-        ]);
-        c.arg("--summary").arg(dir.join("summary.json"));
-        c.arg("--events").arg(dir.join("events.jsonl"));
-        if opts.trace {
-            c.arg("--trace").arg(dir.join("trace.json"));
-        }
-        c.args(net_args(5));
-        c.stdout(std::process::Stdio::null());
-        fleet.procs.spawn("sim".into(), c, 0)?;
         Ok(fleet)
     }
 

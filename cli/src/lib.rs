@@ -3,6 +3,7 @@
 //! the binary.
 
 pub mod bench;
+pub mod chaos;
 pub mod launch;
 pub mod learn;
 pub mod netbench;

@@ -12,7 +12,7 @@
 //! - `cdpr exec-node NAME ...`: a node binary run inside this one (the launcher's fallback).
 
 use cdpr::learn::{self, DEFAULT_MODEL, EvalArgs, EvalController};
-use cdpr::{launch, plot, rec};
+use cdpr::{chaos, launch, plot, rec};
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -346,6 +346,23 @@ fn main() -> Result<()> {
             eprintln!("plot: {}", out.display());
             Ok(())
         }
+        Command::Chaos {
+            scenario,
+            faults,
+            controller,
+            model,
+            shield,
+            summary,
+            plot,
+        } => run_chaos(
+            &scenario,
+            &faults,
+            controller.unwrap_or(ControllerArg::Sac),
+            &model,
+            shield,
+            summary.as_deref(),
+            plot.as_deref(),
+        ),
         Command::Record {
             connect,
             client,
@@ -492,6 +509,41 @@ fn telemetry_line(t_s: f64, c: &CycleOutput) -> String {
 
 /// A distributed run on localhost: six processes over Zenoh; the same summary and plot as an
 /// in-process run, with `mode = "distributed"`.
+fn run_chaos(
+    scenario_path: &Path,
+    plan_path: &Path,
+    controller: ControllerArg,
+    model: &Path,
+    shield: Switch,
+    summary_path: Option<&Path>,
+    plot_path: Option<&Path>,
+) -> Result<()> {
+    let plan = cdpr_chaos::FaultPlan::from_file(plan_path)?;
+    Scenario::from_file(scenario_path)?;
+    if controller == ControllerArg::Sac {
+        cdpr_policy::SacPolicy::load(model)?;
+    }
+    launch::install_signal_handler();
+    let run = chaos::run(
+        &launch::Launch {
+            scenario: scenario_path,
+            clock: Clock::Realtime,
+            controller: controller.name(),
+            model,
+            trace: false,
+            shield,
+        },
+        &plan,
+    )?;
+    let json = chaos::write_summary(&run, summary_path)?;
+    if let Some(p) = plot_path {
+        write_figure(p, &plot::chaos_timeline(&run))?;
+        eprintln!("plot: {}", p.display());
+    }
+    println!("{json}");
+    Ok(())
+}
+
 #[allow(clippy::too_many_arguments)]
 fn run_distributed(
     scenario_path: &Path,

@@ -567,3 +567,134 @@ pub fn summary_of_trace(scenario: &Scenario, trace: &[TracePoint], mode: &str) -
         shield_mean_correction_mps: 0.0,
     }
 }
+
+/// The timeline of a chaos run: each base's speed (top) and the largest cable stretch (bottom)
+/// against the run's time, every fault a shaded span from its start to its heal (a line where
+/// it does not last), labelled.
+pub fn chaos_timeline(run: &crate::chaos::ChaosRun) -> String {
+    const FAULT_COLOURS: [&str; 4] = ["#d62728", "#9467bd", "#8c564b", "#17becf"];
+    let t0 = run.t0_wall_s;
+    // The bases' speeds: the sim's bases where its events exist, else the agents' applied ones.
+    let mut speed: [Vec<DVec2>; 4] = Default::default();
+    if run.events.is_empty() {
+        for a in &run.applied {
+            if let Some(s) = speed.get_mut((a.base as usize).wrapping_sub(1)) {
+                s.push(DVec2::new(a.wall_s - t0, a.v[0].hypot(a.v[1])));
+            }
+        }
+    } else {
+        for e in &run.events {
+            for (i, v) in e.v.iter().enumerate() {
+                speed[i].push(DVec2::new(e.wall_s - t0, v[0].hypot(v[1])));
+            }
+        }
+    }
+    let t_max = speed
+        .iter()
+        .flat_map(|s| s.iter().map(|p| p.x))
+        .fold(1.0, f64::max);
+    let v_max = speed
+        .iter()
+        .flat_map(|s| s.iter().map(|p| p.y))
+        .fold(0.05, f64::max)
+        * 1.1;
+    let stretch: Vec<DVec2> = run
+        .events
+        .iter()
+        .map(|e| DVec2::new(e.wall_s - t0, e.stretch_m * 1e3))
+        .collect();
+    let s_max = stretch.iter().map(|p| p.y).fold(0.1, f64::max) * 1.1;
+    let mut svg = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{W}\" height=\"{H}\" font-family=\"DejaVu Sans, sans-serif\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
+    );
+    let top = Axes {
+        x0: 80.0,
+        y0: 40.0,
+        w: W - 120.0,
+        h: 300.0,
+        lo: DVec2::ZERO,
+        hi: DVec2::new(t_max, v_max),
+    };
+    let bottom = Axes {
+        x0: 80.0,
+        y0: 420.0,
+        w: W - 120.0,
+        h: 150.0,
+        lo: DVec2::ZERO,
+        hi: DVec2::new(t_max, s_max),
+    };
+    top.frame(
+        &mut svg,
+        &format!("{}: base speeds under faults", run.summary.scenario),
+        "time since the run's first state [s]",
+        "speed [m/s]",
+        (nice_step(t_max), nice_step(v_max)),
+    );
+    bottom.frame(
+        &mut svg,
+        "Largest cable stretch",
+        "time [s]",
+        "stretch [mm]",
+        (nice_step(t_max), nice_step(s_max)),
+    );
+    for (k, c) in run.carried.iter().enumerate() {
+        let colour = FAULT_COLOURS[k % FAULT_COLOURS.len()];
+        let a = c.start_wall_s - t0;
+        let b = c.heal_wall_s.map_or(a, |h| h - t0);
+        for ax in [&top, &bottom] {
+            let (xa, y0) = ax.px(DVec2::new(a, ax.hi.y));
+            let (xb, y1) = ax.px(DVec2::new(b, ax.lo.y));
+            let _ = writeln!(
+                svg,
+                "<rect x=\"{xa:.1}\" y=\"{y0:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"{colour}\" fill-opacity=\"0.15\" stroke=\"{colour}\" stroke-opacity=\"0.6\"/>",
+                (xb - xa).max(1.5),
+                y1 - y0
+            );
+        }
+        let (x, y) = top.px(DVec2::new(a, top.hi.y));
+        let _ = writeln!(
+            svg,
+            "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\" fill=\"{colour}\">{}</text>",
+            x + 3.0,
+            y + 14.0 + 13.0 * (k % 4) as f64,
+            c.fault.label()
+        );
+    }
+    // A gap in the samples (the sim frozen) is left open, not bridged by a line.
+    let pieces = |s: &[DVec2]| -> Vec<Vec<DVec2>> {
+        let mut out: Vec<Vec<DVec2>> = vec![Vec::new()];
+        for (k, p) in s.iter().enumerate() {
+            if k > 0 && p.x - s[k - 1].x > 0.1 {
+                out.push(Vec::new());
+            }
+            if let Some(last) = out.last_mut() {
+                last.push(*p);
+            }
+        }
+        out
+    };
+    for (i, s) in speed.iter().enumerate() {
+        for piece in pieces(s) {
+            svg += &top.polyline(
+                piece.into_iter(),
+                &format!("stroke=\"{}\" stroke-width=\"1.4\"", BASE_COLOURS[i]),
+            );
+        }
+        let _ = writeln!(
+            svg,
+            "<rect x=\"{:.0}\" y=\"360\" width=\"14\" height=\"4\" fill=\"{}\"/><text x=\"{:.0}\" y=\"366\" font-size=\"12\">base {}</text>",
+            90.0 + 90.0 * i as f64,
+            BASE_COLOURS[i],
+            108.0 + 90.0 * i as f64,
+            i + 1
+        );
+    }
+    for piece in pieces(&stretch) {
+        svg += &bottom.polyline(
+            piece.into_iter(),
+            &format!("stroke=\"{MP_COLOUR}\" stroke-width=\"1.2\""),
+        );
+    }
+    svg += "</svg>\n";
+    svg
+}

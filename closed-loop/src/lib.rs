@@ -139,7 +139,7 @@ pub fn run_observed(
             let mut sent = [None; NUM_BASES];
             let commands = std::array::from_fn(|i| {
                 let a = &mut agents[i];
-                a.on_state(t);
+                a.on_state();
                 let cmd = BaseCommand {
                     schema: SCHEMA_VERSION,
                     base_id: i as u8 + 1,

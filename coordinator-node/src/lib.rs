@@ -1,7 +1,8 @@
 //! `cdpr-coordinator`: the coordinator library behind Zenoh. State in; TTC + avoidance + fusion;
 //! one command per base per control period, with sequence number and validity; telemetry on its
-//! own key. It holds still (zero commands) and says so while a base is missing; when the state
-//! stops, it sends nothing, and the agents stop on their own.
+//! own key. It holds still (zero commands) and says so while a base is missing, silent or
+//! stopped (`cdpr_coordinator::watch`); when the state stops, it sends nothing, and the agents
+//! stop on their own.
 //!
 //! The node is a library so that `cdpr` can run it inside itself ([`main_from`]); the binary
 //! `cdpr-coordinator` is that function alone.
@@ -15,11 +16,12 @@ use anyhow::{Result, bail};
 use cdpr_coordinator::ControllerKind;
 use cdpr_coordinator::Coordinator;
 use cdpr_coordinator::avoidance::AvoidanceController;
+use cdpr_coordinator::watch::{BaseWatch, DEFAULT_SILENCE_S};
 use cdpr_net::NetConfig;
 use cdpr_policy::SacController;
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::keys::Role;
-use cdpr_proto::msg::{BaseCommand, Message, SCHEMA_VERSION, StateSnapshot, Telemetry};
+use cdpr_proto::msg::{BaseCommand, BaseStatus, Message, SCHEMA_VERSION, StateSnapshot, Telemetry};
 use cdpr_proto::scenario::Scenario;
 use clap::Parser;
 use glam::DVec2;
@@ -70,6 +72,10 @@ struct Node {
     seen_every_base: bool,
     /// Lockstep start: the first state, held until every base is known.
     waiting: Option<StateSnapshot>,
+    /// Real time: the bases' statuses (a silent or stopped base holds the formation).
+    watch: BaseWatch,
+    /// The watch's clock: time since the node started.
+    started: Instant,
 }
 
 impl Node {
@@ -116,19 +122,38 @@ impl Node {
             .collect()
     }
 
-    /// Commands for one snapshot (zero while a base is missing) and the telemetry.
-    fn answer(&mut self, snap: StateSnapshot) -> Result<()> {
+    /// A base's status arrived (real time only: in lockstep the agents answer each state).
+    fn on_status(&mut self, bytes: &[u8]) -> Result<()> {
+        let status =
+            BaseStatus::from_json(bytes).map_err(|e| anyhow::anyhow!("refused status: {e}"))?;
+        let now = self.started.elapsed().as_secs_f64();
+        self.watch.on_status(&status, now);
+        Ok(())
+    }
+
+    /// Why the formation is held still now: a base's token missing, or (in real time) a base
+    /// silent or not following ([`BaseWatch`]).
+    fn hold_reason(&self) -> Option<String> {
         let missing = self.missing();
+        if !missing.is_empty() {
+            return Some(format!("{} missing", missing.join(", ")));
+        }
+        if self.lockstep {
+            return None;
+        }
+        self.watch.hold_reason(self.started.elapsed().as_secs_f64())
+    }
+
+    /// Commands for one snapshot (zero while the formation is held) and the telemetry.
+    fn answer(&mut self, snap: StateSnapshot) -> Result<()> {
         let stamp = if self.lockstep {
             snap.t_s
         } else {
             cdpr_net::now_s()
         };
-        let (commands, telemetry) = if missing.is_empty() {
-            let out = self.coord.cycle(&snap);
-            (out.commands, out.telemetry(&snap))
-        } else {
-            let why = format!("holding still: {} missing", missing.join(", "));
+        let (commands, telemetry) = if let Some(reason) = self.hold_reason() {
+            self.coord.held();
+            let why = format!("holding still: {reason}");
             (
                 [DVec2::ZERO; NUM_BASES],
                 Telemetry {
@@ -147,6 +172,9 @@ impl Node {
                     cycle_us: 0.0,
                 },
             )
+        } else {
+            let out = self.coord.cycle(&snap);
+            (out.commands, out.telemetry(&snap))
         };
         self.seq += 1;
         for (i, p) in self.cmd_pubs.iter().enumerate() {
@@ -220,6 +248,8 @@ async fn run(cli: Cli) -> Result<()> {
         warned_stale: false,
         seen_every_base: false,
         waiting: None,
+        watch: BaseWatch::new(DEFAULT_SILENCE_S, 0.0),
+        started: Instant::now(),
     }));
     let _state_sub = {
         let node = node.clone();
@@ -230,6 +260,24 @@ async fn run(cli: Cli) -> Result<()> {
             }
         })
         .await?
+    };
+    // The agents' statuses: their heartbeat and mode (real time).
+    let _status_sub = if lockstep {
+        None
+    } else {
+        let node = node.clone();
+        Some(
+            cdpr_net::subscribe_with(
+                &session,
+                format!("{}/base/*/status", keys.prefix()),
+                move |s| {
+                    if let Err(e) = lock(&node).on_status(&s.payload().to_bytes()) {
+                        eprintln!("warning: {e:#}");
+                    }
+                },
+            )
+            .await?,
+        )
     };
     // The token says "ready": declared after the state subscription, so that the sim does not
     // start the run before this node hears the state (declarations reach a peer in order).

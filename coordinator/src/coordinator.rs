@@ -97,6 +97,8 @@ pub struct Coordinator {
     prev_commands: [DVec2; NUM_BASES],
     /// The choice of passing over, for an avoidance controller trained with it.
     over: Option<OverChoice>,
+    /// The target was seeded from the first measured state.
+    seeded: bool,
 }
 
 impl Coordinator {
@@ -150,6 +152,7 @@ impl Coordinator {
             )),
             prev_commands: [DVec2::ZERO; NUM_BASES],
             over,
+            seeded: false,
         }
     }
 
@@ -163,6 +166,17 @@ impl Coordinator {
             )
         });
         self
+    }
+
+    /// The node held the formation still this period (zero commands, no cycle: a base lost or
+    /// stopped). The next cycle starts from rest, from the measured state, and the target waits
+    /// where it was: the run goes on from where the bases stand.
+    pub fn held(&mut self) {
+        self.prev_commands = [DVec2::ZERO; NUM_BASES];
+        self.prev_action = [0.0; ACTION_DIM];
+        if let Some(s) = &mut self.shield {
+            s.held();
+        }
     }
 
     /// Whether the safety shield is on.
@@ -196,6 +210,11 @@ impl Coordinator {
         } else {
             &[]
         };
+        if !self.seeded {
+            // A coordinator that joins a run under way goes on from where the MP stands.
+            self.target.seed(snap.mp);
+            self.seeded = true;
+        }
         let target = self.target.advance(dt, snap.mp, reset_by);
         self.tracker.observe(snap.t_s, &snap.obstacles);
         let v_formation = self.prev_commands.iter().sum::<DVec2>() / NUM_BASES as f64;

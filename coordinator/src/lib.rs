@@ -9,6 +9,7 @@
 //! - [`fusion`]: eq. 13-14.
 //! - [`shield`]: the safety filter every command goes through (a control barrier function QP).
 //! - [`coordinator`]: one control period, all of the above.
+//! - [`watch`]: when the node holds the formation still (a base silent or stopped).
 //!
 //! The controller's model (the OAC state, the lead, the choice of passing over) is `cdpr-oac`;
 //! the scripted teacher is `cdpr-teacher`; the closed loop with the simulator in one process is
@@ -20,6 +21,7 @@ pub mod fusion;
 pub mod shield;
 pub mod target;
 pub mod ttc;
+pub mod watch;
 
 pub use avoidance::ControllerKind;
 pub use coordinator::{Coordinator, CycleOutput};

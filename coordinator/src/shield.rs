@@ -261,6 +261,11 @@ impl Shield {
         self.prev = None;
     }
 
+    /// The formation was held still: the acceleration limit's reference is rest.
+    pub fn held(&mut self) {
+        self.prev = Some([DVec2::ZERO; NUM_BASES]);
+    }
+
     /// The instants of the horizon: one period, then evenly up to `horizon_s`.
     fn instants(&self) -> Vec<f64> {
         let n = self.params.horizon_points.max(1) as usize;

@@ -74,6 +74,10 @@ pub struct Target {
     pub reset: bool,
 }
 
+/// How far along the path a MP must be for [`TargetTracker::seed`] to count it as a run under
+/// way, m.
+pub const JOIN_TOLERANCE_M: f64 = 0.01;
+
 impl TargetTracker {
     /// A target starting at the beginning of `path`, advancing at `speed_mps`.
     pub fn new(path: Polyline, speed_mps: f64, config: TargetConfig) -> Self {
@@ -89,6 +93,18 @@ impl TargetTracker {
     /// The path.
     pub fn path(&self) -> &Polyline {
         &self.path
+    }
+
+    /// Starts from where the MP stands: a coordinator that joins a run under way (restarted)
+    /// takes the MP's place along the whole path as its progress, instead of the path's start.
+    /// A MP within [`JOIN_TOLERANCE_M`] of the path's start changes nothing (a run from the
+    /// start stays bit for bit the same).
+    pub fn seed(&mut self, mp: DVec3) {
+        let s = self.path.project_xy(mp.truncate()).1;
+        if s > JOIN_TOLERANCE_M {
+            self.s_mp_m = s;
+            self.s_target_m = s;
+        }
     }
 
     /// Advances by one period of `dt_s` given the measured MP and the obstacles in view.
@@ -202,6 +218,20 @@ mod tests {
             diameter_m: 0.32,
             height_m: h,
         }
+    }
+
+    #[test]
+    fn a_tracker_seeded_mid_run_goes_on_from_the_mp() {
+        let mut t = TargetTracker::new(line(), 0.1, TargetConfig::default());
+        t.seed(DVec3::new(1.2, 0.01, 0.26));
+        let next = t.advance(0.02, DVec3::new(1.2, 0.01, 0.26), &[]);
+        assert!((next.s_m - 1.202).abs() < 1e-9, "{next:?}");
+        // At the start, seeding changes nothing.
+        let mut fresh = TargetTracker::new(line(), 0.1, TargetConfig::default());
+        let mut seeded = fresh.clone();
+        seeded.seed(DVec3::new(0.001, 0.0, 0.26));
+        let mp = DVec3::new(0.001, 0.0, 0.26);
+        assert_eq!(fresh.advance(0.02, mp, &[]), seeded.advance(0.02, mp, &[]));
     }
 
     #[test]

@@ -39,9 +39,10 @@ impl std::fmt::Display for Clock {
 }
 
 /// Seconds since the UNIX epoch: the shared clock of real-time mode (NTP or PTP on a lab
-/// network; one clock on localhost).
+/// network; one clock on localhost). A chaos run may skew it ([`crate::fault`]).
 pub fn now_s() -> f64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())
+        + crate::fault::skew_s()
 }

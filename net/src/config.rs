@@ -186,6 +186,16 @@ impl NetConfig {
         // Every sample carries its publisher's timestamp (a recorder keeps it as the message's
         // publish time).
         set(&mut c, "timestamping/enabled", "true".into())?;
+        // A link that broke (a restarted peer, a healed partition) is tried again soon and
+        // often: a rejoin waits at most half a second for the next try (Zenoh's default backs off
+        // from 1 s to 4 s). A process whose peers or router are not up yet keeps trying instead
+        // of exiting (a client's default), as a robot that boots first must.
+        set(
+            &mut c,
+            "connect/retry",
+            "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5}".into(),
+        )?;
+        set(&mut c, "connect/exit_on_failure", "false".into())?;
         set(&mut c, "transport/link/tx/lease", self.lease_ms.to_string())?;
         set(
             &mut c,

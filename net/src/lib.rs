@@ -9,12 +9,14 @@
 //! - [`liveliness`]: tokens of the processes, their events and queries.
 //! - [`clock`]: real-time or lockstep, and the wall clock.
 //! - [`args`]: the network flags of every node; [`runtime`]: tokio, Zenoh's threads, logging.
+//! - [`fault`]: message loss and clock skew a chaos run arms inside a process.
 //! - [`error`]: the errors ([`NetError`]).
 
 pub mod args;
 pub mod clock;
 pub mod config;
 pub mod error;
+pub mod fault;
 pub mod liveliness;
 pub mod publish;
 pub mod runtime;

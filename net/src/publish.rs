@@ -34,6 +34,10 @@ pub async fn put<M: Message>(p: &Publisher<'_>, msg: &M) -> Result<()> {
 /// here: the publishers drop rather than wait under congestion.
 pub fn put_now<M: Message>(p: &Publisher<'_>, msg: &M) -> Result<()> {
     use zenoh::Wait;
+    // A chaos run's message loss (crate::fault): the message is lost as on the wire.
+    if crate::fault::drops(p.key_expr().as_str()) {
+        return Ok(());
+    }
     p.put(msg.to_json())
         .wait()
         .map_err(NetError::zenoh(format!("put on {}", p.key_expr())))

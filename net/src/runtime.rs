@@ -48,5 +48,6 @@ where
     F: FnOnce(C) -> Fut,
     Fut: std::future::Future,
 {
+    crate::fault::install()?;
     block_on(main(C::parse_from(args)))
 }

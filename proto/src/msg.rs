@@ -351,6 +351,10 @@ pub struct RejectCounts {
     pub stale: u64,
     /// Sequence number not above the last applied one.
     pub out_of_order: u64,
+    /// Made later than the agent's clock says it arrived: the clocks disagree by more than the
+    /// agent allows (`max_clock_lead_s`), so the command's validity cannot be judged.
+    #[serde(default)]
+    pub future: u64,
 }
 
 /// What a base agent reports about itself.

@@ -115,6 +115,7 @@ where
         } => {
             let lockstep = clock.is_lockstep();
             let net = net.apply(cdpr_net::NetConfig::default())?;
+            cdpr_net::fault::install()?;
             cdpr_net::init_log();
             let rt = tokio::runtime::Builder::new_multi_thread()
                 .worker_threads(2)

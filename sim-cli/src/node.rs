@@ -47,13 +47,28 @@ pub struct NodeOptions {
     pub startup_timeout_s: f64,
 }
 
+/// One line of the events file, per control period (`cdpr chaos` reads them: when each base
+/// came to rest, the cables' stretch and the MP's swing around a fault).
 #[derive(Serialize)]
 struct Event {
+    /// Wall clock at the end of the period, s since the UNIX epoch.
     wall_s: f64,
+    /// Simulated time, s.
     t_s: f64,
+    /// The state's sequence number.
     seq: u64,
+    /// The velocity given to each base's motors (zero where its agent went quiet), m/s.
     applied: [[f64; 2]; NUM_BASES],
+    /// Whether each agent's applied velocity was fresh.
     fresh: [bool; NUM_BASES],
+    /// Each base's velocity after the period, m/s.
+    v: [[f64; 2]; NUM_BASES],
+    /// The MP's position, m.
+    mp: [f64; 3],
+    /// The largest stretch of any cable, m.
+    stretch_m: f64,
+    /// Any contact this period.
+    contact: bool,
 }
 
 /// Latency samples, us.
@@ -243,12 +258,26 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
         rec.record(&world, &rep, target);
         if let Some(w) = &mut events {
             use std::io::Write;
+            let l = world.params().robot.cable_length_m;
+            let stretch_m = world
+                .platform()
+                .cable_sag_m(&world.anchors(), l)
+                .into_iter()
+                .fold(0.0, |m: f64, s| m.max(-s));
+            let mp = world.platform().p;
             let e = Event {
                 wall_s: wall,
                 t_s: world.time_s(),
                 seq,
                 applied: cmds.map(|v| [v.x, v.y]),
                 fresh,
+                v: world.bases().each_ref().map(|b| [b.v.x, b.v.y]),
+                mp: [mp.x, mp.y, mp.z],
+                stretch_m,
+                contact: rep
+                    .collisions
+                    .unwrap_or_else(|| world.collisions())
+                    .any_contact(),
             };
             writeln!(w, "{}", serde_json::to_string(&e)?)?;
         }

@@ -1,0 +1,215 @@
+//! Fault injection on the distributed system, in real time (`cdpr chaos`): each test runs the
+//! six processes with a fault plan and asserts on what the run measured around every fault
+//! (when the bases came to rest, the spread, the cables' stretch, the resumption, the refused
+//! commands, the contacts). The launcher kills every child it started when it ends, also when
+//! it fails; a test's own failure drops nothing that could leak.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A copy of the straight scenario cut to `duration_s`, in a fresh directory.
+fn short_straight(tag: &str, duration_s: f64) -> (PathBuf, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("cdpr-chaos-test-{}-{tag}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(root().join("scenarios/straight.toml")).unwrap();
+    let text = text.replace("duration_s = 60.0", &format!("duration_s = {duration_s}"));
+    assert!(text.contains(&format!("duration_s = {duration_s}")));
+    let p = dir.join("straight-short.toml");
+    std::fs::write(&p, text).unwrap();
+    (dir, p)
+}
+
+/// Runs `cdpr chaos SCENARIO --faults PLAN`; returns its summary.
+fn chaos(dir: &Path, scenario: &Path, plan: &str) -> Value {
+    let plan_path = dir.join("plan.toml");
+    std::fs::write(&plan_path, plan).unwrap();
+    let summary = dir.join("summary.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_cdpr"))
+        .current_dir(root())
+        .env(
+            "CDPR_BIN_DIR",
+            Path::new(env!("CARGO_BIN_EXE_cdpr")).parent().unwrap(),
+        )
+        .arg("chaos")
+        .arg(scenario)
+        .arg("--faults")
+        .arg(&plan_path)
+        .arg("--summary")
+        .arg(&summary)
+        .arg("--plot")
+        .arg(dir.join("chaos.svg"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    eprintln!(
+        "{stderr}\n{}",
+        serde_json::to_string_pretty(&v["faults"]).unwrap()
+    );
+    assert!(
+        std::fs::read_to_string(dir.join("chaos.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
+    v
+}
+
+fn fault<'a>(v: &'a Value, kind: &str, target: &str) -> &'a Value {
+    v["faults"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["kind"] == kind && f["target"] == target)
+        .unwrap_or_else(|| panic!("no report of {kind} {target}: {v}"))
+}
+
+fn ms(f: &Value, field: &str) -> f64 {
+    f[field]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{field} missing: {f}"))
+}
+
+/// Every base at rest within the bound, their rest times within `spread_ms` of each other,
+/// the cables whole.
+fn stopped_together(f: &Value, spread_ms: f64) {
+    let (rest, bound) = (ms(f, "all_at_rest_after_ms"), ms(f, "rest_bound_ms"));
+    assert!(rest <= bound, "at rest after {rest} ms > {bound} ms: {f}");
+    assert!(ms(f, "rest_spread_ms") <= spread_ms, "{f}");
+    if let Some(s) = f["max_stretch_mm"].as_f64() {
+        assert!(s < 5.0, "cable stretch {s} mm: {f}");
+    }
+    assert_eq!(f["contacts_during"], 0, "{f}");
+}
+
+/// A skewed agent brakes on its own at once (its held command's validity has passed by its
+/// clock), and the others on the coordinator's hold a status and a period later: their rest
+/// times lie further apart than after a lost process, with the cables as whole.
+const SKEW_SPREAD_MS: f64 = 100.0;
+
+fn resumed_within(f: &Value, limit_ms: f64) {
+    let r = ms(f, "resumed_after_heal_ms");
+    assert!(r <= limit_ms, "resumed {r} ms after the heal: {f}");
+}
+
+#[test]
+fn frozen_restarted_and_cut_off_processes_stop_every_base_together_and_the_run_resumes() {
+    let (dir, scenario) = short_straight("process", 27.0);
+    let v = chaos(
+        &dir,
+        &scenario,
+        r#"
+        [[fault]]
+        at_s = 4.0
+        duration_s = 1.5
+        kind = "freeze"
+        target = "base-2"
+        [[fault]]
+        at_s = 9.0
+        duration_s = 1.0
+        kind = "restart"
+        target = "coordinator"
+        [[fault]]
+        at_s = 14.0
+        duration_s = 2.0
+        kind = "partition"
+        target = "base-3"
+        [[fault]]
+        at_s = 20.0
+        duration_s = 1.0
+        kind = "freeze"
+        target = "sim"
+        "#,
+    );
+    let freeze = fault(&v, "freeze", "base-2");
+    stopped_together(freeze, 50.0);
+    resumed_within(freeze, 1000.0);
+    let restart = fault(&v, "restart", "coordinator");
+    stopped_together(restart, 50.0);
+    // A new coordinator process: its start, the policy's load and the links take their time.
+    resumed_within(restart, 3000.0);
+    let cut = fault(&v, "partition", "base-3");
+    stopped_together(cut, 50.0);
+    resumed_within(cut, 1000.0);
+    let sim = fault(&v, "freeze", "sim");
+    assert_eq!(sim["measured_on"], "agents");
+    stopped_together(sim, 50.0);
+    resumed_within(sim, 1000.0);
+    let run = &v["run"];
+    let contacts: u64 = run["collisions"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c.as_u64().unwrap())
+        .sum();
+    assert_eq!(contacts, 0, "{run}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn stale_skewed_and_lost_commands_are_refused_and_never_move_a_base_alone() {
+    let (dir, scenario) = short_straight("link", 30.0);
+    let v = chaos(
+        &dir,
+        &scenario,
+        r#"
+        [[fault]]
+        at_s = 4.0
+        duration_s = 1.5
+        kind = "delay"
+        target = "coordinator"
+        delay_ms = 80.0
+        [[fault]]
+        at_s = 8.0
+        duration_s = 1.5
+        kind = "skew"
+        target = "base-1"
+        ms = 100.0
+        [[fault]]
+        at_s = 12.0
+        duration_s = 1.5
+        kind = "skew"
+        target = "base-2"
+        ms = -100.0
+        [[fault]]
+        at_s = 16.0
+        duration_s = 10.0
+        kind = "loss"
+        target = "coordinator"
+        key = "cmd"
+        p = 0.3
+        seed = 3
+        "#,
+    );
+    let delay = fault(&v, "delay", "coordinator");
+    stopped_together(delay, SKEW_SPREAD_MS);
+    assert!(delay["rejected"]["stale"].as_u64().unwrap() > 0, "{delay}");
+    resumed_within(delay, 1000.0);
+    let ahead = fault(&v, "skew", "base-1");
+    stopped_together(ahead, SKEW_SPREAD_MS);
+    assert!(ahead["rejected"]["stale"].as_u64().unwrap() > 0, "{ahead}");
+    resumed_within(ahead, 1000.0);
+    let behind = fault(&v, "skew", "base-2");
+    stopped_together(behind, SKEW_SPREAD_MS);
+    assert!(
+        behind["rejected"]["future"].as_u64().unwrap() > 0,
+        "{behind}"
+    );
+    resumed_within(behind, 1000.0);
+    let loss = fault(&v, "loss", "coordinator");
+    assert_eq!(loss["contacts_during"], 0, "{loss}");
+    // Lost commands are not refused ones: nothing arrives to refuse.
+    assert_eq!(loss["rejected"]["malformed"], 0, "{loss}");
+    let run = &v["run"];
+    assert!(
+        run["max_cable_stretch_m"].as_f64().unwrap() < 0.005,
+        "{run}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
