@@ -174,6 +174,8 @@ pub enum Command {
         quiet: bool,
         #[command(flatten)]
         rec: RecordArgs,
+        #[command(flatten)]
+        secure: SecureArgs,
     },
     /// The main job: the low-obstacle scenario, distributed over Zenoh on localhost, in real
     /// time, with its plot (`low-obstacle.png`).
@@ -183,6 +185,8 @@ pub enum Command {
         plot: PathBuf,
         #[command(flatten)]
         rec: RecordArgs,
+        #[command(flatten)]
+        secure: SecureArgs,
     },
     /// A real-time distributed run with a timed fault plan: processes killed, frozen or
     /// restarted, links delayed, throttled, black-holed or cut, messages lost, a clock skewed
@@ -210,6 +214,19 @@ pub enum Command {
         /// when the name ends in `.png`.
         #[arg(long)]
         plot: Option<PathBuf>,
+        #[command(flatten)]
+        secure: SecureArgs,
+    },
+    /// A lab CA and one certificate per role (sim, coordinator, base-1..base-4, perception,
+    /// observer) for `--secure` and the robots' configurations (docs/PROTOCOL.md, "Security").
+    Certs {
+        /// The directory to write `ca.pem`, `ca.key`, `ROLE.pem` and `ROLE.key` into.
+        #[arg(long)]
+        out: PathBuf,
+        /// An address the certificates name (repeatable; default 127.0.0.1): every address a
+        /// process is reached at (Zenoh checks it on connect).
+        #[arg(long = "ip")]
+        ips: Vec<std::net::IpAddr>,
     },
     /// Join a running system and record every key under its prefix into an MCAP file until
     /// stopped (Ctrl-C finishes the file; docs/RECORDING.md).
@@ -421,6 +438,34 @@ pub enum Command {
         #[arg(long)]
         bytes: usize,
     },
+}
+
+/// Mutual TLS and access control on every link of a distributed run (docs/PROTOCOL.md,
+/// "Security").
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct SecureArgs {
+    /// Every link over mutual TLS, every process filtering what it accepts by the sender's
+    /// certificate (a fresh lab CA and certificates for the run, or those of `--certs`).
+    #[arg(long)]
+    pub secure: bool,
+    /// The certificates to use (`cdpr certs --out DIR`); with `--secure`.
+    #[arg(long, requires = "secure")]
+    pub certs: Option<PathBuf>,
+}
+
+impl SecureArgs {
+    /// The certificates' directory of a secure run (written afresh into `scratch` unless
+    /// `--certs` names one), or `None`.
+    pub fn dir(&self, scratch: &Path) -> Result<Option<PathBuf>> {
+        if !self.secure {
+            return Ok(None);
+        }
+        if let Some(d) = &self.certs {
+            return Ok(Some(d.clone()));
+        }
+        cdpr::certs::write(scratch, &["127.0.0.1".parse()?])?;
+        Ok(Some(scratch.to_path_buf()))
+    }
 }
 
 /// Recording and live view of a run (`cdpr run`, `cdpr demo`).

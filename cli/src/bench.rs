@@ -94,6 +94,9 @@ pub struct NetworkBench {
     recording: serde_json::Value,
     /// A recorder under ten CDPRs' traffic for the same time: messages published, recorded.
     recorder_10_cdprs: crate::netbench::RecorderLoad,
+    /// `e2e_latency_us` of a run of the same length with every link over mutual TLS and the
+    /// access control on (`--secure`), in the same bench run.
+    e2e_latency_secure_us: Percentiles,
 }
 
 /// Runs the distributed loop in real time for `network_s`, then the ping-pong references.
@@ -114,6 +117,13 @@ pub fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBenc
     let report = report.expect("a recorder was asked for");
     eprintln!("bench: a recorder under ten CDPRs' traffic");
     let load = crate::netbench::recorder_load(&scenario, 10, network_s)?;
+    eprintln!("bench: the distributed loop again, secure (mutual TLS, access control)");
+    let certs = std::env::temp_dir().join(format!("cdpr-bench-certs-{}", std::process::id()));
+    crate::certs::write(&certs, &["127.0.0.1".parse()?])?;
+    let secure =
+        crate::netbench::distributed_latency_with(scenario_path, network_s, false, Some(&certs));
+    let _ = std::fs::remove_dir_all(&certs);
+    let (secure_lat, _) = secure?;
     // The ping-pong's message: a base command, the message of the last hop.
     let bytes = sizes.command;
     Ok(NetworkBench {
@@ -133,6 +143,7 @@ pub fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBenc
             "bytes": report.stats.bytes,
         }),
         recorder_10_cdprs: load,
+        e2e_latency_secure_us: percentiles(secure_lat.e2e_us),
     })
 }
 

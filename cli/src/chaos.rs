@@ -155,11 +155,16 @@ pub fn run(opts: &Launch, plan: &FaultPlan) -> Result<ChaosRun> {
 
     // The observer: straight to every process, not through the proxies.
     let observed = Arc::new(Mutex::new(Observed::default()));
+    let secure = opts.secure.is_some();
     let net = NetConfig {
         mode: Mode::Peer,
-        connect: ports.iter().map(|p| launch::loopback(*p)).collect(),
+        connect: ports
+            .iter()
+            .map(|p| launch::secured(launch::loopback(*p), secure))
+            .collect(),
         prefix: prefix.clone(),
         gossip: false,
+        tls: opts.secure.map(|d| crate::certs::files(d, "observer")),
         ..NetConfig::default()
     };
     let keys = net.keys()?;

@@ -107,6 +107,17 @@ pub struct Launch<'a> {
     pub trace: bool,
     /// The coordinator's safety shield.
     pub shield: cdpr_net::Switch,
+    /// Mutual TLS and access control with the certificates in this directory (`cdpr certs`);
+    /// `None`: plain TCP.
+    pub secure: Option<&'a Path>,
+}
+
+/// `endpoint` on TLS where the run is secure (`tcp/HOST:PORT` becomes `tls/HOST:PORT`).
+pub fn secured(endpoint: String, secure: bool) -> String {
+    match endpoint.strip_prefix("tcp/") {
+        Some(rest) if secure => format!("tls/{rest}"),
+        _ => endpoint,
+    }
 }
 
 /// Free TCP ports on the loopback, held until all are chosen.
@@ -227,6 +238,25 @@ pub fn process_command(
     net: &[String],
     dir: &Path,
 ) -> Result<(Command, i32)> {
+    let net: Vec<String> = net
+        .iter()
+        .map(|a| secured(a.clone(), opts.secure.is_some()))
+        .collect();
+    let (mut c, nice) = unsecured_command(opts, k, &net, dir)?;
+    if let Some(certs) = opts.secure {
+        for (var, value) in crate::certs::env(certs, PROCESS_NAMES[k]) {
+            c.env(var, value);
+        }
+    }
+    Ok((c, nice))
+}
+
+fn unsecured_command(
+    opts: &Launch,
+    k: usize,
+    net: &[String],
+    dir: &Path,
+) -> Result<(Command, i32)> {
     match k {
         0..=3 => {
             let mut c = node_command("cdpr-base-agent")?;
@@ -291,8 +321,11 @@ impl Fleet {
             procs: Procs::default(),
             dir: dir.clone(),
             prefix: prefix.clone(),
-            sim_endpoint: loopback(ports[5]),
-            endpoints: ports.iter().map(|p| loopback(*p)).collect(),
+            sim_endpoint: secured(loopback(ports[5]), opts.secure.is_some()),
+            endpoints: ports
+                .iter()
+                .map(|p| secured(loopback(*p), opts.secure.is_some()))
+                .collect(),
         };
         for (k, name) in PROCESS_NAMES.iter().enumerate() {
             let (c, nice) = process_command(opts, k, &mesh_args(&prefix, &ports, k), &dir)?;

@@ -3,6 +3,7 @@
 //! the binary.
 
 pub mod bench;
+pub mod certs;
 pub mod chaos;
 pub mod launch;
 pub mod learn;

@@ -99,6 +99,7 @@ fn main() -> Result<()> {
             trace,
             quiet,
             rec: recording,
+            secure,
         } => {
             let controller = controller.unwrap_or(ControllerArg::Sac);
             if distributed && obstacle_lead_s.is_some() {
@@ -115,7 +116,11 @@ fn main() -> Result<()> {
                     plot.as_deref(),
                     trace.as_deref(),
                     &recording,
+                    &secure,
                 );
+            }
+            if secure.secure {
+                bail!("--secure: for distributed runs (there are no links in process)");
             }
             let scenario_path = scenario;
             let scenario = Scenario::from_file(&scenario_path)?;
@@ -194,6 +199,7 @@ fn main() -> Result<()> {
         Command::Demo {
             plot,
             rec: recording,
+            secure,
         } => {
             let scenario = demo_scenario()?;
             let result = run_distributed(
@@ -206,6 +212,7 @@ fn main() -> Result<()> {
                 Some(&plot),
                 None,
                 &recording,
+                &secure,
             );
             if scenario != Path::new(DEMO_SCENARIO) {
                 std::fs::remove_file(&scenario).ok();
@@ -354,6 +361,7 @@ fn main() -> Result<()> {
             shield,
             summary,
             plot,
+            secure,
         } => run_chaos(
             &scenario,
             &faults,
@@ -362,7 +370,22 @@ fn main() -> Result<()> {
             shield,
             summary.as_deref(),
             plot.as_deref(),
+            &secure,
         ),
+        Command::Certs { out, ips } => {
+            let ips = if ips.is_empty() {
+                vec!["127.0.0.1".parse()?]
+            } else {
+                ips
+            };
+            cdpr::certs::write(&out, &ips)?;
+            eprintln!(
+                "certificates for {} in {} (the CA's key ca.key signs more: keep it off the robots)",
+                cdpr_net::security::ROLES.join(", "),
+                out.display()
+            );
+            Ok(())
+        }
         Command::Record {
             connect,
             client,
@@ -394,6 +417,8 @@ fn main() -> Result<()> {
                 info,
                 out: Some(out.clone()),
                 view: rec::start_view(view)?,
+                // From CDPR_TLS_* where the system is secure.
+                tls: None,
             })?;
             eprintln!("recording {} (Ctrl-C to finish)", out.display());
             rec::wait_recording(
@@ -509,6 +534,7 @@ fn telemetry_line(t_s: f64, c: &CycleOutput) -> String {
 
 /// A distributed run on localhost: six processes over Zenoh; the same summary and plot as an
 /// in-process run, with `mode = "distributed"`.
+#[allow(clippy::too_many_arguments)]
 fn run_chaos(
     scenario_path: &Path,
     plan_path: &Path,
@@ -517,6 +543,7 @@ fn run_chaos(
     shield: Switch,
     summary_path: Option<&Path>,
     plot_path: Option<&Path>,
+    secure: &args::SecureArgs,
 ) -> Result<()> {
     let plan = cdpr_chaos::FaultPlan::from_file(plan_path)?;
     Scenario::from_file(scenario_path)?;
@@ -524,6 +551,8 @@ fn run_chaos(
         cdpr_policy::SacPolicy::load(model)?;
     }
     launch::install_signal_handler();
+    let scratch = CertsScratch::new()?;
+    let certs = secure.dir(&scratch.0)?;
     let run = chaos::run(
         &launch::Launch {
             scenario: scenario_path,
@@ -532,6 +561,7 @@ fn run_chaos(
             model,
             trace: false,
             shield,
+            secure: certs.as_deref(),
         },
         &plan,
     )?;
@@ -542,6 +572,27 @@ fn run_chaos(
     }
     println!("{json}");
     Ok(())
+}
+
+/// A run's own certificates (`--secure` without `--certs`), removed when the run ends.
+struct CertsScratch(PathBuf);
+
+impl CertsScratch {
+    fn new() -> Result<Self> {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)?
+            .subsec_nanos();
+        Ok(Self(std::env::temp_dir().join(format!(
+            "cdpr-certs-{}-{nanos}",
+            std::process::id()
+        ))))
+    }
+}
+
+impl Drop for CertsScratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -555,6 +606,7 @@ fn run_distributed(
     plot: Option<&Path>,
     trace_path: Option<&Path>,
     recording: &RecordArgs,
+    secure: &args::SecureArgs,
 ) -> Result<()> {
     let scenario = Scenario::from_file(scenario_path)?;
     if controller == ControllerArg::Sac {
@@ -563,6 +615,8 @@ fn run_distributed(
     }
     let controller = controller.name();
     launch::install_signal_handler();
+    let scratch = CertsScratch::new()?;
+    let certs = secure.dir(&scratch.0)?;
     let mut fleet = launch::Fleet::start(&launch::Launch {
         scenario: scenario_path,
         clock,
@@ -570,6 +624,7 @@ fn run_distributed(
         model,
         trace: plot.is_some() || trace_path.is_some(),
         shield,
+        secure: certs.as_deref(),
     })?;
     eprintln!(
         "distributed run: 6 processes, key prefix {}, sim listening on {}",
@@ -591,6 +646,7 @@ fn run_distributed(
             info,
             out: recording.record.clone(),
             view: rec::start_view(recording.view)?,
+            tls: certs.as_deref().map(|d| cdpr::certs::files(d, "observer")),
         })?)
     } else {
         None

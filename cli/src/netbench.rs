@@ -36,6 +36,16 @@ pub fn distributed_latency(
     seconds: f64,
     record: bool,
 ) -> Result<(LatencySamples, Option<crate::rec::RecorderReport>)> {
+    distributed_latency_with(scenario, seconds, record, None)
+}
+
+/// [`distributed_latency`], secure with the certificates in `secure` (`cdpr certs`).
+pub fn distributed_latency_with(
+    scenario: &Path,
+    seconds: f64,
+    record: bool,
+    secure: Option<&Path>,
+) -> Result<(LatencySamples, Option<crate::rec::RecorderReport>)> {
     let dir = std::env::temp_dir().join(format!("cdpr-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let text = std::fs::read_to_string(scenario)
@@ -51,6 +61,7 @@ pub fn distributed_latency(
         model: std::path::Path::new(crate::learn::DEFAULT_MODEL),
         trace: false,
         shield: cdpr_net::Switch::On,
+        secure,
     })?;
     let recorder = if record {
         Some(crate::rec::ZenohRecorder::start(
@@ -65,6 +76,7 @@ pub fn distributed_latency(
                 },
                 out: Some(dir.join("bench.mcap")),
                 view: None,
+                tls: secure.map(|d| crate::certs::files(d, "observer")),
             },
         )?)
     } else {
@@ -440,6 +452,7 @@ pub fn recorder_load(scenario: &Scenario, cdprs: usize, seconds: f64) -> Result<
             },
             out: Some(file.clone()),
             view: None,
+            tls: None,
         })?;
         // Let the link come up.
         tokio::time::sleep(Duration::from_millis(500)).await;

@@ -152,6 +152,8 @@ pub struct RecorderOptions {
     pub out: Option<PathBuf>,
     /// The live view.
     pub view: Option<LiveView>,
+    /// The certificate files of a secure run (the observer's).
+    pub tls: Option<cdpr_net::TlsFiles>,
 }
 
 /// What a [`ZenohRecorder`] did.
@@ -186,6 +188,7 @@ impl ZenohRecorder {
             connect: opts.connect.clone(),
             prefix: opts.info.prefix.clone(),
             gossip: false,
+            tls: opts.tls.clone(),
             ..NetConfig::default()
         }
         .with_env()?;

@@ -159,6 +159,7 @@ fn moving_fleet() -> Fleet {
         model: std::path::Path::new(cdpr::learn::DEFAULT_MODEL),
         trace: false,
         shield: cdpr_net::Switch::On,
+        secure: None,
     })
     .unwrap();
     let start = Instant::now();

@@ -55,11 +55,12 @@ pub struct NetConfig {
     /// `connect` lists still make a full mesh. A launcher that gives every pair its link turns it
     /// off (two peers racing to open the same link log errors at start).
     pub gossip: bool,
-    /// TLS certificate files (reserved: not applied to the session yet).
+    /// Mutual TLS on every link and access control by certificate name
+    /// ([`crate::security`]); every endpoint is then `tls/HOST:PORT`.
     pub tls: Option<TlsFiles>,
 }
 
-/// TLS file paths (reserved).
+/// The certificate files of one process (`cdpr certs` writes them).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TlsFiles {
@@ -142,6 +143,22 @@ impl NetConfig {
         if let Ok(v) = std::env::var("CDPR_GOSSIP") {
             self.gossip = flag("CDPR_GOSSIP", v)?;
         }
+        let tls = (
+            std::env::var("CDPR_TLS_ROOT_CA"),
+            std::env::var("CDPR_TLS_CERT"),
+            std::env::var("CDPR_TLS_KEY"),
+        );
+        match tls {
+            (Ok(root_ca), Ok(cert), Ok(key)) => self.tls = Some(TlsFiles { root_ca, cert, key }),
+            (Err(_), Err(_), Err(_)) => {}
+            _ => {
+                return Err(NetError::Env {
+                    var: "CDPR_TLS_ROOT_CA",
+                    value: "(some of CDPR_TLS_ROOT_CA, CDPR_TLS_CERT, CDPR_TLS_KEY)".into(),
+                    expected: "all three of CDPR_TLS_ROOT_CA, CDPR_TLS_CERT and CDPR_TLS_KEY, or none",
+                });
+            }
+        }
         Ok(self)
     }
 
@@ -205,6 +222,53 @@ impl NetConfig {
         if self.low_latency {
             set(&mut c, "transport/unicast/lowlatency", "true".into())?;
             set(&mut c, "transport/unicast/qos/enabled", "false".into())?;
+        }
+        if let Some(tls) = &self.tls {
+            // No plain listener or link beside the encrypted ones.
+            if let Some(e) = self
+                .listen
+                .iter()
+                .chain(&self.connect)
+                .find(|e| !e.starts_with("tls/"))
+            {
+                return Err(NetError::ZenohConfig {
+                    key: "listen/connect".into(),
+                    value: e.clone(),
+                    reason: "a secure session uses tls/ endpoints only".into(),
+                });
+            }
+            let path = |p: &str| serde_json::Value::from(p).to_string();
+            set(
+                &mut c,
+                "transport/link/tls/root_ca_certificate",
+                path(&tls.root_ca),
+            )?;
+            set(
+                &mut c,
+                "transport/link/tls/listen_certificate",
+                path(&tls.cert),
+            )?;
+            set(
+                &mut c,
+                "transport/link/tls/listen_private_key",
+                path(&tls.key),
+            )?;
+            set(
+                &mut c,
+                "transport/link/tls/connect_certificate",
+                path(&tls.cert),
+            )?;
+            set(
+                &mut c,
+                "transport/link/tls/connect_private_key",
+                path(&tls.key),
+            )?;
+            set(&mut c, "transport/link/tls/enable_mtls", "true".into())?;
+            set(
+                &mut c,
+                "access_control",
+                crate::security::access_control(&self.prefix).to_string(),
+            )?;
         }
         Ok(c)
     }

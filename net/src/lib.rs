@@ -9,6 +9,7 @@
 //! - [`liveliness`]: tokens of the processes, their events and queries.
 //! - [`clock`]: real-time or lockstep, and the wall clock.
 //! - [`args`]: the network flags of every node; [`runtime`]: tokio, Zenoh's threads, logging.
+//! - [`security`]: mutual TLS and access control by certificate name (`--secure`).
 //! - [`fault`]: message loss and clock skew a chaos run arms inside a process.
 //! - [`error`]: the errors ([`NetError`]).
 
@@ -20,6 +21,7 @@ pub mod fault;
 pub mod liveliness;
 pub mod publish;
 pub mod runtime;
+pub mod security;
 pub mod subscribe;
 
 pub use args::{NetArgs, Switch};

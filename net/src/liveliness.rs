@@ -36,6 +36,7 @@ pub async fn watch_peers(session: &Session, keys: &Keys) -> Result<Subscriber> {
         .liveliness()
         .declare_subscriber(keys.alive_all())
         .history(true)
+        .with(zenoh::handlers::RingChannel::new(crate::subscribe::QUEUE))
         .await
         .map_err(NetError::zenoh("cannot watch the liveliness tokens"))
 }

@@ -1,5 +1,5 @@
 //! Subscribing and decoding: a callback on Zenoh's receiving thread for the control messages,
-//! a FIFO channel for the rest; payloads decoded as JSON with the schema and values checked.
+//! a ring that drops the oldest for the rest; payloads decoded as JSON with the schema and values checked.
 
 use cdpr_proto::msg::{Message, MessageError};
 use zenoh::Session;
@@ -29,13 +29,21 @@ where
         .map_err(NetError::zenoh(format!("cannot subscribe to {key}")))
 }
 
-/// The subscriber [`subscribe`] and [`watch_peers`] return: samples queue in a FIFO channel.
-pub type Subscriber = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>;
+/// The subscriber [`subscribe`] and [`watch_peers`] return: samples queue in a ring of
+/// [`QUEUE`] that drops the oldest when full.
+pub type Subscriber = zenoh::pubsub::Subscriber<zenoh::handlers::RingChannelHandler<Sample>>;
 
-/// A subscriber with the default (FIFO) handler.
+/// Samples a [`Subscriber`] holds before it drops the oldest. Zenoh's default handler is a
+/// bounded FIFO whose sender blocks when it is full, and it sends from Zenoh's own receiving
+/// thread: a reader that falls behind (a flood on one key, a queue nobody reads any more) then
+/// stalls every key of the process. A ring never blocks that thread.
+pub const QUEUE: usize = 4096;
+
+/// A subscriber whose samples queue in a ring of [`QUEUE`] (the oldest dropped when full).
 pub async fn subscribe(session: &Session, key: String) -> Result<Subscriber> {
     session
         .declare_subscriber(key.clone())
+        .with(zenoh::handlers::RingChannel::new(QUEUE))
         .await
         .map_err(NetError::zenoh(format!("cannot subscribe to {key}")))
 }

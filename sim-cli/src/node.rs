@@ -142,6 +142,8 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
         }
     }
 
+    // Nobody reads the peers' events from here on: stop hearing them.
+    drop(alive_sub);
     let mut events = match &opts.events {
         Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p)?)),
         None => None,
@@ -153,6 +155,8 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     let mut lockstep_faults = 0u64;
     let mut last_cmd_seq = [0u64; NUM_BASES];
     let wall0 = Instant::now();
+    // The real-time schedule: period k0 + j ends at tick0 + (j + 1) periods.
+    let (mut tick0, mut k0) = (wall0, 0u64);
     let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     let mut stop = false;
@@ -171,7 +175,16 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
         let deadline = if opts.lockstep {
             Instant::now() + Duration::from_secs_f64(opts.lockstep_timeout_s)
         } else {
-            wall0 + Duration::from_secs_f64((k + 1) as f64 * period)
+            let due = tick0 + Duration::from_secs_f64((k + 1 - k0) as f64 * period);
+            if Instant::now() > due + Duration::from_secs_f64(period) {
+                // Behind by more than a period (this process was stopped or starved): go on in
+                // real time from now, as a motion-capture system would, instead of publishing
+                // the missed periods back to back.
+                (tick0, k0) = (Instant::now(), k);
+                tick0 + Duration::from_secs_f64(period)
+            } else {
+                due
+            }
         };
         let mut answered = [false; NUM_BASES];
         loop {
