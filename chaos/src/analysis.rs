@@ -125,8 +125,16 @@ pub struct FaultReport {
     pub rest_after_ms: [Option<f64>; NUM_BASES],
     /// When the last base came to rest, ms (`null` unless all four stopped).
     pub all_at_rest_after_ms: Option<f64>,
-    /// Spread of the four rest times, ms.
+    /// Spread of the four rest times, ms. It holds the bases' different speeds too: braking
+    /// takes `v / decel`.
     pub rest_spread_ms: Option<f64>,
+    /// For each base, when it began the braking that brought it to rest, ms after the fault
+    /// began: the last sample before its speed fell period after period at about the stop's
+    /// deceleration.
+    pub stop_after_ms: [Option<f64>; NUM_BASES],
+    /// Spread of the four [`FaultReport::stop_after_ms`]: how far apart the bases stopped
+    /// following, whatever their speeds, ms.
+    pub stop_spread_ms: Option<f64>,
     /// The bound the last base must rest within ([`StopBound`] at `speed_at_start_mps`), ms.
     pub rest_bound_ms: f64,
     /// Largest cable stretch from the fault's start until half a second after the stop, mm.
@@ -205,6 +213,25 @@ fn rest_time(s: &[(f64, f64)], window_end: f64, min_rest_s: f64) -> Option<f64> 
     (window_end - t >= min_rest_s).then_some(t)
 }
 
+/// When the braking that ended at rest time `rest` began: going back from the rest, the last
+/// sample before the run of samples each slower than the one before by at least half of what
+/// braking at `decel` takes off between them (or, for the last step, down to rest from a speed
+/// that braking takes off within the step).
+fn brake_onset(s: &[(f64, f64)], rest: f64, decel: f64) -> Option<f64> {
+    let mut k = s.iter().position(|(t, _)| *t >= rest)?;
+    while k > 0 {
+        let ((t0, v0), (t1, v1)) = (s[k - 1], s[k]);
+        let braking = v0 > v1 && v0 - v1 >= 0.5 * decel * (t1 - t0);
+        let last_step = v1 < REST_MPS && v0 > v1 && v0 <= decel * (t1 - t0) * 1.5;
+        if braking || last_step {
+            k -= 1;
+        } else {
+            break;
+        }
+    }
+    Some(s[k].0)
+}
+
 /// The report of each fault carried out, in order.
 pub fn analyse(
     faults: &[CarriedOut],
@@ -254,6 +281,18 @@ fn report(
             - r.iter().copied().fold(f64::INFINITY, f64::min)
     });
     let stopped_at = all_at_rest_after_ms.map(|ms| start + ms * 1e-3);
+    let stop_after_ms: [Option<f64>; NUM_BASES] = std::array::from_fn(|i| {
+        let r = start + rest[i]? * 1e-3;
+        brake_onset(&during[i], r, bound.decel_mps2).map(|t| (t - start).max(0.0) * 1e3)
+    });
+    let stop_spread_ms = stop_after_ms
+        .iter()
+        .copied()
+        .collect::<Option<Vec<f64>>>()
+        .map(|s| {
+            s.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                - s.iter().copied().fold(f64::INFINITY, f64::min)
+        });
     let (max_stretch_mm, mp_swing_mm) = if source == Source::Sim {
         let stretch_to = stopped_at.map_or(window_end, |t| t + 0.5);
         let stretch = events
@@ -338,6 +377,8 @@ fn report(
         all_at_rest_after_ms,
         rest_spread_ms,
         rest_bound_ms: bound.ms(speed_at_start_mps),
+        stop_after_ms,
+        stop_spread_ms,
         max_stretch_mm,
         mp_swing_mm,
         resumed_after_heal_ms,
@@ -425,6 +466,12 @@ mod tests {
             assert!((got - want).abs() < 20.0 + 1e-9, "{rest:?}");
         }
         assert!((r.rest_spread_ms.unwrap() - 40.0).abs() < 20.0 + 1e-9);
+        // Each began braking at its own stop time, 100 ms before it stood.
+        let stop: Vec<f64> = r.stop_after_ms.iter().map(|x| x.unwrap()).collect();
+        for (got, want) in stop.iter().zip([100.0, 100.0, 120.0, 140.0]) {
+            assert!((got - want).abs() < 20.0 + 1e-9, "{stop:?}");
+        }
+        assert!((r.stop_spread_ms.unwrap() - 40.0).abs() < 20.0 + 1e-9);
         assert!((r.rest_bound_ms - 250.0).abs() < 1e-9);
         assert!((r.max_stretch_mm.unwrap() - 2.0).abs() < 1e-9);
         assert!(

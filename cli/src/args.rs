@@ -214,6 +214,9 @@ pub enum Command {
         /// when the name ends in `.png`.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// Record every message of the run into this MCAP file (docs/RECORDING.md).
+        #[arg(long)]
+        record: Option<PathBuf>,
         #[command(flatten)]
         secure: SecureArgs,
     },

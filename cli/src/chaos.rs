@@ -105,8 +105,10 @@ fn fault_env(plan: &FaultPlan, p: Proc) -> Vec<(&'static str, String)> {
     env
 }
 
-/// Runs `scenario` with the fault plan; returns what was measured.
-pub fn run(opts: &Launch, plan: &FaultPlan) -> Result<ChaosRun> {
+/// Runs `scenario` with the fault plan; returns what was measured. With `record`, a recorder
+/// joined straight to every process keeps every message of the run in that MCAP file
+/// (docs/RECORDING.md), the summary in its metadata.
+pub fn run(opts: &Launch, plan: &FaultPlan, record: Option<&Path>) -> Result<ChaosRun> {
     let scenario = cdpr_proto::scenario::Scenario::from_file(opts.scenario)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -212,6 +214,27 @@ pub fn run(opts: &Launch, plan: &FaultPlan) -> Result<ChaosRun> {
         anyhow::Ok((session, (applied, status, state)))
     })?;
 
+    let recorder = match record {
+        Some(out) => Some(crate::rec::ZenohRecorder::start(
+            crate::rec::RecorderOptions {
+                connect: net.connect.clone(),
+                client: false,
+                info: crate::rec::launched_run(
+                    &prefix,
+                    "chaos",
+                    opts.controller,
+                    opts.model,
+                    opts.shield.is_on(),
+                    opts.clock.as_str(),
+                    opts.scenario,
+                )?,
+                out: Some(out.to_path_buf()),
+                view: None,
+                tls: net.tls.clone(),
+            },
+        )?),
+        None => None,
+    };
     eprintln!(
         "chaos run: 6 processes, {} links through proxies, key prefix {prefix}; {} faults planned",
         links.len(),
@@ -346,6 +369,11 @@ pub fn run(opts: &Launch, plan: &FaultPlan) -> Result<ChaosRun> {
     };
     let faults = analysis::analyse(&carried, &events, &o.applied, &o.statuses, end_wall, bound);
     let _ = std::fs::remove_dir_all(&dir);
+    if let Some(r) = recorder {
+        let summary = run_summary.as_ref().map(|v| v.to_string());
+        let report = r.stop(summary)?;
+        crate::rec::report(&report.stats, Some(report.received));
+    }
     Ok(ChaosRun {
         summary: ChaosSummary {
             scenario: scenario.name.clone(),

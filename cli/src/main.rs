@@ -361,6 +361,7 @@ fn main() -> Result<()> {
             shield,
             summary,
             plot,
+            record,
             secure,
         } => run_chaos(
             &scenario,
@@ -368,8 +369,7 @@ fn main() -> Result<()> {
             controller.unwrap_or(ControllerArg::Sac),
             &model,
             shield,
-            summary.as_deref(),
-            plot.as_deref(),
+            (summary.as_deref(), plot.as_deref(), record.as_deref()),
             &secure,
         ),
         Command::Certs { out, ips } => {
@@ -532,17 +532,15 @@ fn telemetry_line(t_s: f64, c: &CycleOutput) -> String {
     .to_string()
 }
 
-/// A distributed run on localhost: six processes over Zenoh; the same summary and plot as an
-/// in-process run, with `mode = "distributed"`.
-#[allow(clippy::too_many_arguments)]
+/// `cdpr chaos`: a real-time distributed run with a fault plan ([`chaos::run`]); its summary,
+/// plot and recording.
 fn run_chaos(
     scenario_path: &Path,
     plan_path: &Path,
     controller: ControllerArg,
     model: &Path,
     shield: Switch,
-    summary_path: Option<&Path>,
-    plot_path: Option<&Path>,
+    (summary_path, plot_path, record): (Option<&Path>, Option<&Path>, Option<&Path>),
     secure: &args::SecureArgs,
 ) -> Result<()> {
     let plan = cdpr_chaos::FaultPlan::from_file(plan_path)?;
@@ -564,6 +562,7 @@ fn run_chaos(
             secure: certs.as_deref(),
         },
         &plan,
+        record,
     )?;
     let json = chaos::write_summary(&run, summary_path)?;
     if let Some(p) = plot_path {
@@ -595,6 +594,8 @@ impl Drop for CertsScratch {
     }
 }
 
+/// A distributed run on localhost: six processes over Zenoh; the same summary and plot as an
+/// in-process run, with `mode = "distributed"`.
 #[allow(clippy::too_many_arguments)]
 fn run_distributed(
     scenario_path: &Path,

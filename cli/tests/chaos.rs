@@ -76,12 +76,12 @@ fn ms(f: &Value, field: &str) -> f64 {
         .unwrap_or_else(|| panic!("{field} missing: {f}"))
 }
 
-/// Every base at rest within the bound, their rest times within `spread_ms` of each other,
-/// the cables whole.
+/// Every base at rest within the bound, the times they began braking within `spread_ms` of
+/// each other, the cables whole.
 fn stopped_together(f: &Value, spread_ms: f64) {
     let (rest, bound) = (ms(f, "all_at_rest_after_ms"), ms(f, "rest_bound_ms"));
     assert!(rest <= bound, "at rest after {rest} ms > {bound} ms: {f}");
-    assert!(ms(f, "rest_spread_ms") <= spread_ms, "{f}");
+    assert!(ms(f, "stop_spread_ms") <= spread_ms, "{f}");
     if let Some(s) = f["max_stretch_mm"].as_f64() {
         assert!(s < 5.0, "cable stretch {s} mm: {f}");
     }

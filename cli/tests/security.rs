@@ -267,12 +267,32 @@ fn a_secure_run_equals_the_plain_one_with_rogue_peers_commanding_beside_it() {
             let stop2 = stop.clone();
             let sent = Arc::new(AtomicU64::new(0));
             let sent2 = sent.clone();
+            // What the agents say they applied: the largest command sequence number of any
+            // status, and the statuses heard.
+            let applied = Arc::new((AtomicU64::new(0), AtomicU64::new(0)));
+            let applied2 = applied.clone();
             let t = std::thread::spawn(move || {
                 runtime().block_on(async move {
                     let mut pubs = Vec::new();
                     let mut sessions = Vec::new();
+                    let mut subs = Vec::new();
                     for role in ["observer", "perception"] {
                         let s = secure_open(&dir, role, &prefix, endpoints.clone()).await;
+                        let a = applied2.clone();
+                        subs.push(
+                            cdpr_net::subscribe_with(
+                                &s,
+                                format!("{prefix}/base/*/status"),
+                                move |x| {
+                                    if let Ok(st) = BaseStatus::from_json(&x.payload().to_bytes()) {
+                                        a.0.fetch_max(st.last_cmd_seq, Ordering::SeqCst);
+                                        a.1.fetch_add(1, Ordering::SeqCst);
+                                    }
+                                },
+                            )
+                            .await
+                            .unwrap(),
+                        );
                         for id in 1..=4 {
                             pubs.push(
                                 cdpr_net::publisher(&s, format!("{prefix}/base/{id}/cmd"))
@@ -299,28 +319,43 @@ fn a_secure_run_equals_the_plain_one_with_rogue_peers_commanding_beside_it() {
                         // them (a flood is another test's: it may cost the loop messages).
                         tokio::time::sleep(Duration::from_millis(20)).await;
                     }
+                    drop(subs);
                 });
             });
-            (stop, sent, t)
+            (stop, sent, applied, t)
         });
         let status = fleet.wait_for_sim().unwrap();
         assert!(status.success());
         fleet.shutdown();
-        let sent = rogue.map(|(stop, sent, t)| {
+        let sent = rogue.map(|(stop, sent, applied, t)| {
             stop.store(true, Ordering::SeqCst);
             t.join().unwrap();
-            sent.load(Ordering::SeqCst)
+            (
+                sent.load(Ordering::SeqCst),
+                applied.0.load(Ordering::SeqCst),
+                applied.1.load(Ordering::SeqCst),
+            )
         });
         let json = std::fs::read_to_string(fleet.dir.join("summary.json")).unwrap();
         let summary: cdpr_sim::run::Summary = serde_json::from_str(&json).unwrap();
         (summary, sent)
     };
     let (plain, _) = run(None);
-    let (secured, sent) = run(Some(&lab));
-    assert!(sent.unwrap() > 100, "the rogues sent {sent:?} commands");
-    // Lockstep is deterministic: any rogue command taken would have changed the run.
-    assert_eq!(secured.tracking_rms_m, plain.tracking_rms_m);
-    assert_eq!(secured.final_error_m, plain.final_error_m);
+    let (secured, rogue) = run(Some(&lab));
+    let (sent, max_applied_seq, statuses) = rogue.unwrap();
+    assert!(sent > 100, "the rogues sent {sent} commands");
+    assert!(statuses > 100, "the rogues heard {statuses} statuses");
+    // Every rogue command's sequence number is at least 2^40: no agent ever applied one.
+    assert!(
+        max_applied_seq < 1 << 40,
+        "an agent applied command {max_applied_seq}"
+    );
+    // And the run is the plain run's (lockstep; a rogue command taken would have moved a base
+    // at 0.2 m/s).
+    assert!(
+        (secured.tracking_rms_m - plain.tracking_rms_m).abs() < 1e-5,
+        "{secured:?}"
+    );
     assert_eq!(secured.collisions, plain.collisions);
     assert!(secured.reached_goal);
     std::fs::remove_dir_all(lab).ok();

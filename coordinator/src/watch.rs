@@ -17,9 +17,10 @@
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::msg::{AgentMode, BaseStatus};
 
-/// A base this long without a status is silent, s: four control periods (a status is due every
-/// period; the agents' own command time-out is five).
-pub const DEFAULT_SILENCE_S: f64 = 0.08;
+/// A base this long without a status is silent, s: three control periods (a status is due
+/// every period; the agents' own command time-out is five). The others then brake from the next
+/// state on, about when a frozen base's own drive brakes it (after 80 ms without a command).
+pub const DEFAULT_SILENCE_S: f64 = 0.06;
 
 /// What the coordinator knows of each base, from its statuses.
 #[derive(Debug, Clone)]

@@ -28,7 +28,9 @@ pub use args::{NetArgs, Switch};
 pub use clock::{Clock, now_s};
 pub use config::{Mode, NetConfig, TlsFiles};
 pub use error::{NetError, Result};
-pub use liveliness::{alive_now, announce, linked_peers, peer_event, watch_peers};
+pub use liveliness::{
+    alive_now, announce, linked_peers, peer_event, watch_peers, watch_peers_with,
+};
 pub use publish::{publisher, put, put_now};
 pub use runtime::{ZENOH_RUNTIME_ONE_THREAD, block_on, init_log, one_zenoh_thread, run_node};
 pub use subscribe::{Subscriber, decode, subscribe, subscribe_with};

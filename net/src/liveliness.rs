@@ -41,6 +41,31 @@ pub async fn watch_peers(session: &Session, keys: &Keys) -> Result<Subscriber> {
         .map_err(NetError::zenoh("cannot watch the liveliness tokens"))
 }
 
+/// Calls `on_event(role, alive)` on Zenoh's receiving thread for every token of this CDPR that
+/// appears or vanishes, those already declared included (nothing queues; the callback must not
+/// block).
+pub async fn watch_peers_with<F>(
+    session: &Session,
+    keys: &Keys,
+    on_event: F,
+) -> Result<zenoh::pubsub::Subscriber<()>>
+where
+    F: Fn(Role, bool) + Send + Sync + 'static,
+{
+    let keys2 = keys.clone();
+    session
+        .liveliness()
+        .declare_subscriber(keys.alive_all())
+        .history(true)
+        .callback(move |s| {
+            if let Some((role, alive)) = peer_event(&keys2, &s) {
+                on_event(role, alive);
+            }
+        })
+        .await
+        .map_err(NetError::zenoh("cannot watch the liveliness tokens"))
+}
+
 /// The roles whose liveliness tokens the network answers for now (a liveliness query, waiting
 /// at most `timeout` for the replies). A second source beside [`watch_peers`]' events: a
 /// process waiting for its peers asks again instead of trusting that no event was missed.

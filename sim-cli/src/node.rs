@@ -4,12 +4,14 @@
 //! and writes the same summary as an in-process run.
 //!
 //! Clocks: `realtime` steps once per control period of wall time (a base whose agent went quiet
-//! for 100 ms is stopped by its motor watchdog); `lockstep` publishes a state, waits until all
+//! for 80 ms, or whose agent's token went, is braked by its drive); `lockstep` publishes a state, waits until all
 //! four agents have applied a velocity for it (a time-out counts as a fault and the missing base
 //! gets zero), then steps: as fast as the machine allows, and deterministic.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
@@ -80,6 +82,61 @@ pub struct Latency {
     pub transport_us: Vec<f64>,
 }
 
+/// A base whose agent has sent no applied velocity for this long is braked by its drive, s:
+/// four control periods (a drive's watchdog). The coordinator holds the other bases after 60 ms
+/// without the frozen agent's status, and they brake from the next state on, one period later:
+/// so a frozen agent's base and the others brake together (measured: `scripts/chaos-trials`).
+/// A killed agent's drive brakes at once (its token goes with its links), as the others do.
+pub const MOTOR_WATCHDOG_S: f64 = 0.08;
+
+/// An obstacle payload larger than this is refused unread, bytes (one obstacle is about 90).
+pub const MAX_OBSTACLE_BYTES: usize = 4096;
+
+/// An obstacle from the network, checked: decoded, finite, of positive size, and within the
+/// world's [`cdpr_sim::world::MAX_OBSTACLES`].
+fn take_obstacle(world: &mut World, bytes: &[u8]) -> Result<(), String> {
+    if bytes.len() > MAX_OBSTACLE_BYTES {
+        return Err(format!(
+            "an obstacle of {} bytes (at most {MAX_OBSTACLE_BYTES})",
+            bytes.len()
+        ));
+    }
+    let o: ObstacleState =
+        serde_json::from_slice(bytes).map_err(|e| format!("an undecodable obstacle: {e}"))?;
+    o.check().map_err(|e| format!("obstacle {}: {e}", o.id))?;
+    world
+        .upsert_obstacle(Obstacle::placed(o.id, o.p, o.diameter_m, o.height_m))
+        .map_err(|e| e.to_string())
+}
+
+/// Refused obstacles, counted, and reported at most once a second (a flood must not turn into
+/// a flood of warnings).
+#[derive(Default)]
+struct Refused {
+    count: u64,
+    last_report: Option<Instant>,
+    since_report: u64,
+}
+
+impl Refused {
+    fn note(&mut self, r: Result<(), String>) {
+        let Err(why) = r else { return };
+        self.count += 1;
+        self.since_report += 1;
+        if self
+            .last_report
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+        {
+            eprintln!(
+                "warning: refused {why} ({} refused since the last warning, {} in all)",
+                self.since_report, self.count
+            );
+            self.last_report = Some(Instant::now());
+            self.since_report = 0;
+        }
+    }
+}
+
 /// Runs the node until the scenario's duration is simulated (or Ctrl-C).
 pub async fn run(opts: NodeOptions) -> Result<()> {
     let scenario = Scenario::from_file(&opts.scenario)?;
@@ -142,8 +199,22 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
         }
     }
 
-    // Nobody reads the peers' events from here on: stop hearing them.
+    // Nobody reads the queued peers' events from here on: stop hearing them. The drives hear
+    // their agents' tokens instead: a killed agent's links close, and its drive brakes at once,
+    // as a drive wired to its onboard computer notices the link drop.
     drop(alive_sub);
+    let agent_gone: Arc<[AtomicBool; NUM_BASES]> = Arc::new(Default::default());
+    let _drives = {
+        let gone = agent_gone.clone();
+        cdpr_net::watch_peers_with(&session, &keys, move |role, alive| {
+            if let Role::Base(id) = role
+                && let Some(g) = gone.get((id as usize).wrapping_sub(1))
+            {
+                g.store(!alive, Ordering::SeqCst);
+            }
+        })
+        .await?
+    };
     let mut events = match &opts.events {
         Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p)?)),
         None => None,
@@ -160,6 +231,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     let mut stop = false;
+    let mut refused = Refused::default();
 
     for k in 0..periods {
         let truth = world.snapshot();
@@ -216,11 +288,9 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                     }
                 }
                 s = obstacle_sub.recv_async() => {
-                    if let Ok(s) = s && let Ok(o) = serde_json::from_slice::<ObstacleState>(&s.payload().to_bytes()) {
-                        match o.check() {
-                            Ok(()) => world.upsert_obstacle(Obstacle::placed(o.id, o.p, o.diameter_m, o.height_m)),
-                            Err(e) => eprintln!("warning: refused obstacle {}: {e}", o.id),
-                        }
+                    if let Ok(s) = s {
+                        let r = take_obstacle(&mut world, &s.payload().to_bytes());
+                        refused.note(r);
                     }
                 }
                 s = telemetry_sub.recv_async() => {
@@ -259,7 +329,9 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
         }
         // Motor watchdog in real time: a base whose agent went quiet stops.
         let wall = cdpr_net::now_s();
-        let fresh: [bool; NUM_BASES] = std::array::from_fn(|i| wall - applied_at[i] < 0.1);
+        let fresh: [bool; NUM_BASES] = std::array::from_fn(|i| {
+            wall - applied_at[i] < MOTOR_WATCHDOG_S && !agent_gone[i].load(Ordering::SeqCst)
+        });
         let cmds: [DVec2; NUM_BASES] = std::array::from_fn(|i| {
             if opts.lockstep || fresh[i] {
                 applied[i]

@@ -31,7 +31,20 @@ pub enum SimError {
         /// The command.
         v: DVec2,
     },
+    /// A new obstacle when the world already holds [`MAX_OBSTACLES`]. Nothing was added.
+    #[error("obstacle {id} refused: the world holds {max} obstacles already")]
+    TooManyObstacles {
+        /// The refused obstacle's id.
+        id: u32,
+        /// [`MAX_OBSTACLES`].
+        max: usize,
+    },
 }
+
+/// Obstacles a world holds at most, the scenario's and those added over the network together:
+/// a peer that sends thousands would otherwise grow every state snapshot and every control
+/// period's clearance checks without bound.
+pub const MAX_OBSTACLES: usize = 32;
 
 /// What happened during one control period.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -172,12 +185,20 @@ impl World {
     }
 
     /// Adds an obstacle, or replaces the one with the same id.
-    pub fn upsert_obstacle(&mut self, obstacle: Obstacle) {
+    pub fn upsert_obstacle(&mut self, obstacle: Obstacle) -> Result<(), SimError> {
+        let full = self.obstacles.len() >= MAX_OBSTACLES;
         match self.obstacles.iter_mut().find(|o| o.id == obstacle.id) {
             Some(o) => *o = obstacle,
+            None if full => {
+                return Err(SimError::TooManyObstacles {
+                    id: obstacle.id,
+                    max: MAX_OBSTACLES,
+                });
+            }
             None => self.obstacles.push(obstacle),
         }
         self.refresh_obstacles();
+        Ok(())
     }
 
     /// Simulated time, s.
@@ -239,6 +260,30 @@ mod tests {
 
     fn world() -> World {
         World::new(&Params::default(), nominal_bases(DVec2::ZERO, 0.29), vec![]).unwrap()
+    }
+
+    #[test]
+    fn obstacles_beyond_the_limit_are_refused_and_known_ones_still_move() {
+        let mut w = world();
+        let at = |x: f64| crate::obstacle::Obstacle::placed(0, DVec3::new(x, 5.0, 0.0), 0.3, 0.3);
+        for id in 0..MAX_OBSTACLES as u32 {
+            w.upsert_obstacle(crate::obstacle::Obstacle {
+                id,
+                ..at(id as f64)
+            })
+            .unwrap();
+        }
+        let e = w
+            .upsert_obstacle(crate::obstacle::Obstacle { id: 999, ..at(1.0) })
+            .unwrap_err();
+        assert!(
+            matches!(e, SimError::TooManyObstacles { id: 999, .. }),
+            "{e}"
+        );
+        assert_eq!(w.obstacles().len(), MAX_OBSTACLES);
+        w.upsert_obstacle(crate::obstacle::Obstacle { id: 3, ..at(9.0) })
+            .unwrap();
+        assert!(w.obstacles().iter().any(|o| o.id == 3 && o.p.x == 9.0));
     }
 
     #[test]
