@@ -1,5 +1,5 @@
 //! A rogue peer on an insecure mesh (what `--secure` shuts out): joined to every process of a
-//! real-time run, it floods every key the processes subscribe to with garbage at 10 kHz, puts a
+//! real-time run, it floods every key the processes subscribe to with garbage (about 10 kHz), puts a
 //! 10 MB payload on each, and adds 2,000 well-formed obstacles far away. The run must go on: no
 //! process dies or hangs, every base stays within its limits and clear of contact, the sim
 //! keeps at most its obstacle limit, memory stays bounded.
@@ -110,8 +110,10 @@ fn a_flood_of_garbage_huge_payloads_and_obstacles_leaves_the_run_going() {
                 let mut x = 0x9E37_79B9_7F4A_7C15u64;
                 let mut k = 0usize;
                 while !stop.load(Ordering::SeqCst) {
-                    // Ten garbage payloads per millisecond, each of 0..200 pseudo-random bytes.
-                    for _ in 0..10 {
+                    // Thirty garbage payloads per millisecond at most, each of 0..200
+                    // pseudo-random bytes (the sleep's granularity and the puts' own cost set
+                    // the rate reached: the test prints it).
+                    for _ in 0..30 {
                         x ^= x << 13;
                         x ^= x >> 7;
                         x ^= x << 17;
