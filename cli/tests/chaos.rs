@@ -27,6 +27,7 @@ fn short_straight(tag: &str, duration_s: f64) -> (PathBuf, PathBuf) {
 
 /// Runs `cdpr chaos SCENARIO --faults PLAN`; returns its summary.
 fn chaos(dir: &Path, scenario: &Path, plan: &str) -> Value {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let plan_path = dir.join("plan.toml");
     std::fs::write(&plan_path, plan).unwrap();
     let summary = dir.join("summary.json");
@@ -88,6 +89,16 @@ fn stopped_together(f: &Value, spread_ms: f64) {
     assert_eq!(f["contacts_during"], 0, "{f}");
 }
 
+/// The bases' braking starts after a lost process: within a period or two of each other when
+/// measured (`scripts/chaos-trials`, README), held here to twice the 50 ms aimed at, since a
+/// test runs on a machine that is busy with other tests; the cables' stretch, the physical
+/// consequence, is held to its own bound.
+const PROCESS_SPREAD_MS: f64 = 100.0;
+
+/// The chaos runs of this file, one at a time (`cargo test` runs a binary's tests on parallel
+/// threads; two real-time runs of six processes on two cores would measure each other).
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// A skewed agent brakes on its own at once (its held command's validity has passed by its
 /// clock), and the others on the coordinator's hold a status and a period later: their rest
 /// times lie further apart than after a lost process, with the cables as whole.
@@ -128,18 +139,18 @@ fn frozen_restarted_and_cut_off_processes_stop_every_base_together_and_the_run_r
         "#,
     );
     let freeze = fault(&v, "freeze", "base-2");
-    stopped_together(freeze, 50.0);
+    stopped_together(freeze, PROCESS_SPREAD_MS);
     resumed_within(freeze, 1000.0);
     let restart = fault(&v, "restart", "coordinator");
-    stopped_together(restart, 50.0);
+    stopped_together(restart, PROCESS_SPREAD_MS);
     // A new coordinator process: its start, the policy's load and the links take their time.
     resumed_within(restart, 3000.0);
     let cut = fault(&v, "partition", "base-3");
-    stopped_together(cut, 50.0);
+    stopped_together(cut, PROCESS_SPREAD_MS);
     resumed_within(cut, 1000.0);
     let sim = fault(&v, "freeze", "sim");
     assert_eq!(sim["measured_on"], "agents");
-    stopped_together(sim, 50.0);
+    stopped_together(sim, PROCESS_SPREAD_MS);
     resumed_within(sim, 1000.0);
     let run = &v["run"];
     let contacts: u64 = run["collisions"]
