@@ -403,7 +403,7 @@ async fn run(cli: Cli) -> Result<()> {
         }
     }
     drop(_token);
-    session.close().await.map_err(anyhow::Error::msg)?;
+    cdpr_net::close(session, "base agent").await;
     Ok(())
 }
 

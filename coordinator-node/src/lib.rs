@@ -309,6 +309,6 @@ async fn run(cli: Cli) -> Result<()> {
         }
     }
     drop(_token);
-    session.close().await.map_err(anyhow::Error::msg)?;
+    cdpr_net::close(session, "coordinator").await;
     Ok(())
 }

@@ -32,5 +32,7 @@ pub use liveliness::{
     alive_now, announce, linked_peers, peer_event, watch_peers, watch_peers_with,
 };
 pub use publish::{publisher, put, put_now};
-pub use runtime::{ZENOH_RUNTIME_ONE_THREAD, block_on, init_log, one_zenoh_thread, run_node};
+pub use runtime::{
+    ZENOH_RUNTIME_ONE_THREAD, block_on, close, init_log, one_zenoh_thread, run_node,
+};
 pub use subscribe::{Subscriber, decode, subscribe, subscribe_with};

@@ -51,3 +51,25 @@ where
     crate::fault::install()?;
     block_on(main(C::parse_from(args)))
 }
+
+/// How long a node waits for its session to close at exit, s.
+pub const CLOSE_TIMEOUT_S: f64 = 2.0;
+
+/// Closes a node's session at exit, best effort: the node's work is done (its bases at rest,
+/// its summary written), and the peers learn of its going when its links close with the
+/// process anyway, so a close that does not finish within [`CLOSE_TIMEOUT_S`] (peers shutting
+/// down at the same time) is a warning, not a failure of the node.
+pub async fn close(session: zenoh::Session, who: &str) {
+    let t = std::time::Duration::from_secs_f64(CLOSE_TIMEOUT_S);
+    match tokio::time::timeout(t, session.close()).await {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => {
+            eprintln!(
+                "warning: {who}: the Zenoh session did not close cleanly ({e}); exiting anyway"
+            )
+        }
+        Err(_) => eprintln!(
+            "warning: {who}: the Zenoh session did not close within {CLOSE_TIMEOUT_S} s; exiting anyway"
+        ),
+    }
+}

@@ -395,6 +395,6 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     }
     println!("{json}");
     drop(_token);
-    session.close().await.map_err(anyhow::Error::msg)?;
+    cdpr_net::close(session, "sim").await;
     Ok(())
 }
