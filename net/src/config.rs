@@ -213,11 +213,6 @@ impl NetConfig {
             "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5}".into(),
         )?;
         set(&mut c, "connect/exit_on_failure", "false".into())?;
-        // A handshake that does not finish within a second is given up and tried again (Zenoh
-        // waits 10 s by default): a peer that was frozen while another tried to reach it would
-        // otherwise hold that try for 10 s after it thawed.
-        set(&mut c, "transport/unicast/open_timeout", "1000".into())?;
-        set(&mut c, "transport/unicast/accept_timeout", "1000".into())?;
         set(&mut c, "transport/link/tx/lease", self.lease_ms.to_string())?;
         set(
             &mut c,
