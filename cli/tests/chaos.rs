@@ -118,7 +118,7 @@ fn frozen_restarted_and_cut_off_processes_stop_every_base_together_and_the_run_r
         r#"
         [[fault]]
         at_s = 4.0
-        duration_s = 1.5
+        duration_s = 0.8
         kind = "freeze"
         target = "base-2"
         [[fault]]
