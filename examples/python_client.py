@@ -27,6 +27,9 @@ def main() -> int:
     conf.insert_json5("connect/endpoints", json.dumps([args.connect]))
     conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
+    # The processes' transport (docs/PROTOCOL.md, "Zenoh sessions").
+    conf.insert_json5("transport/unicast/lowlatency", "true")
+    conf.insert_json5("transport/unicast/qos/enabled", "false")
     report = {"states": 0, "obstacle_seen": False}
     with zenoh.open(conf) as session:
         sub = session.declare_subscriber(f"{args.prefix}/state")

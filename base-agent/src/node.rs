@@ -265,7 +265,7 @@ impl Agent {
 /// The shared state of the callbacks and the main loop. A handler that panicked leaves it as it
 /// was: the next event carries on with it (the agent's own checks still apply).
 fn lock(m: &Mutex<Agent>) -> std::sync::MutexGuard<'_, Agent> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
+    cdpr_net::lock(m)
 }
 
 /// The `cdpr-base-agent` command line: parses `args` (the first is the program's name) and runs

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
+use cdpr::launch::Topology;
 use cdpr::learn::{self, DEFAULT_MODEL, EvalController};
 use cdpr_coordinator::ControllerKind;
 use cdpr_coordinator::avoidance::AvoidanceController;
@@ -176,6 +177,11 @@ pub enum Command {
         rec: RecordArgs,
         #[command(flatten)]
         secure: SecureArgs,
+        /// How a distributed run's processes are networked: `mesh` (the loopback, a full peer
+        /// mesh, a monitor router beside it) or `lab` (each agent in its own network namespace
+        /// across a veth link, every process a client of a router; needs root).
+        #[arg(long, value_enum, default_value_t = Topology::Mesh)]
+        topology: Topology,
     },
     /// The main job: the low-obstacle scenario, distributed over Zenoh on localhost, in real
     /// time, with its plot (`low-obstacle.png`).
@@ -221,7 +227,7 @@ pub enum Command {
         secure: SecureArgs,
     },
     /// A lab CA and one certificate per role (sim, coordinator, base-1..base-4, perception,
-    /// observer) for `--secure` and the robots' configurations (docs/PROTOCOL.md, "Security").
+    /// observer, router) for `--secure` and the robots' configurations (docs/PROTOCOL.md, "Security").
     Certs {
         /// The directory to write `ca.pem`, `ca.key`, `ROLE.pem` and `ROLE.key` into.
         #[arg(long)]
@@ -419,6 +425,36 @@ pub enum Command {
         #[arg(long)]
         network_only: bool,
     },
+    /// Several CDPRs at once on this machine, each its own processes under its own prefix, in
+    /// real time: commands refused as stale, end-to-end latency, CPU per kind of process
+    /// (README's load table).
+    Fleet {
+        /// Scenario file each CDPR runs.
+        scenario: PathBuf,
+        /// How many CDPRs at once; a comma-separated list runs each level in turn.
+        #[arg(long, value_delimiter = ',', default_value = "1")]
+        cdprs: Vec<usize>,
+        /// Seconds of each run (the scenario cut to it).
+        #[arg(long, default_value_t = 20.0)]
+        duration_s: f64,
+        /// The learned policy the coordinators run.
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+        /// Write the rows as JSON here (they are printed on stdout too).
+        #[arg(long)]
+        summary: Option<PathBuf>,
+    },
+    /// A Zenoh router: the monitor endpoint of a launched run (every key, every message, from
+    /// one endpoint) and the lab network's router. `--listen` is where clients connect,
+    /// `--connect` each process of a peer mesh it serves (docs/PROTOCOL.md, "Monitoring and the
+    /// lab topology").
+    Router {
+        #[command(flatten)]
+        net: cdpr_net::NetArgs,
+        /// No line at start (a launcher's router).
+        #[arg(long)]
+        quiet: bool,
+    },
     /// The far side of the Zenoh ping-pong reference (used by `cdpr bench`).
     #[command(hide = true)]
     ZenohPong {
@@ -459,14 +495,20 @@ pub struct SecureArgs {
 impl SecureArgs {
     /// The certificates' directory of a secure run (written afresh into `scratch` unless
     /// `--certs` names one), or `None`.
-    pub fn dir(&self, scratch: &Path) -> Result<Option<PathBuf>> {
+    /// In the lab topology the certificates also name the router's address on each robot's
+    /// link (Zenoh checks the name on connect).
+    pub fn dir(&self, scratch: &Path, lab: bool) -> Result<Option<PathBuf>> {
         if !self.secure {
             return Ok(None);
         }
         if let Some(d) = &self.certs {
             return Ok(Some(d.clone()));
         }
-        cdpr::certs::write(scratch, &["127.0.0.1".parse()?])?;
+        let mut ips = vec!["127.0.0.1".parse()?];
+        if lab {
+            ips.extend(cdpr::labnet::router_ips());
+        }
+        cdpr::certs::write(scratch, &ips)?;
         Ok(Some(scratch.to_path_buf()))
     }
 }

@@ -12,16 +12,28 @@ use serde::Serialize;
 use crate::learn::DEFAULT_MODEL;
 
 /// Median and 99th percentile.
-#[derive(Debug, Serialize)]
+#[derive(Debug, Clone, Serialize)]
 pub struct Percentiles {
-    p50: f64,
-    p99: f64,
-    max: f64,
-    samples: usize,
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+    /// Samples.
+    pub samples: usize,
 }
 
-/// The percentiles of `v` (its order does not matter).
+/// The percentiles of `v` (its order does not matter; all zero for no sample).
 pub fn percentiles(mut v: Vec<f64>) -> Percentiles {
+    if v.is_empty() {
+        return Percentiles {
+            p50: 0.0,
+            p99: 0.0,
+            max: 0.0,
+            samples: 0,
+        };
+    }
     v.sort_by(f64::total_cmp);
     let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
     Percentiles {
@@ -92,6 +104,19 @@ pub struct NetworkBench {
     e2e_latency_with_recording_us: Percentiles,
     /// Samples that recorder received and wrote, its largest backlog and the file's size.
     recording: serde_json::Value,
+    /// `e2e_latency_us` with the recorder a client of the monitor router instead
+    /// ([`crate::router`]).
+    e2e_latency_with_recording_via_router_us: Percentiles,
+    /// What that recorder received and wrote.
+    recording_via_router: serde_json::Value,
+    /// `e2e_latency_us` of a run with a monitoring client subscribed to every key at the
+    /// monitor router.
+    e2e_latency_monitored_us: Percentiles,
+    /// Samples that client received.
+    monitored_samples: u64,
+    /// `e2e_latency_us` of a run in the lab topology (each agent in its own network namespace,
+    /// every process a client of a router: the router hop), or why it was not measured.
+    e2e_latency_lab_us: serde_json::Value,
     /// A recorder under ten CDPRs' traffic for the same time: messages published, recorded.
     recorder_10_cdprs: crate::netbench::RecorderLoad,
     /// `e2e_latency_us` of a run of the same length with every link over mutual TLS and the
@@ -108,22 +133,77 @@ pub fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBenc
     let scenario = Scenario::from_file(scenario_path)?;
     let period = std::time::Duration::from_secs_f64(scenario.params.sim.control_period_s);
     let sizes = crate::netbench::WireSizes::of(&scenario)?;
-    let (lat, _) = crate::netbench::distributed_latency(scenario_path, network_s, false)?;
+    use crate::netbench::{LatencyRun, RecordVia, distributed_latency};
+    let lat = distributed_latency(scenario_path, network_s, LatencyRun::default())?.samples;
     if lat.e2e_us.is_empty() {
         bail!("the distributed run recorded no latency sample");
     }
-    eprintln!("bench: the same with a recorder joined");
-    let (rec_lat, report) = crate::netbench::distributed_latency(scenario_path, network_s, true)?;
-    let report = report.expect("a recorder was asked for");
+    eprintln!("bench: the same with a recorder joined to every process");
+    let rec = distributed_latency(
+        scenario_path,
+        network_s,
+        LatencyRun {
+            record: Some(RecordVia::EveryProcess),
+            ..LatencyRun::default()
+        },
+    )?;
+    let report = rec.recorder.expect("a recorder was asked for");
+    eprintln!("bench: the same with the recorder a client of the monitor router");
+    let rec_router = distributed_latency(
+        scenario_path,
+        network_s,
+        LatencyRun {
+            record: Some(RecordVia::Router),
+            ..LatencyRun::default()
+        },
+    )?;
+    let report_router = rec_router.recorder.expect("a recorder was asked for");
+    eprintln!("bench: the same with a monitoring client on the monitor router");
+    let monitored = distributed_latency(
+        scenario_path,
+        network_s,
+        LatencyRun {
+            monitor: true,
+            ..LatencyRun::default()
+        },
+    )?;
     eprintln!("bench: a recorder under ten CDPRs' traffic");
     let load = crate::netbench::recorder_load(&scenario, 10, network_s)?;
     eprintln!("bench: the distributed loop again, secure (mutual TLS, access control)");
     let certs = std::env::temp_dir().join(format!("cdpr-bench-certs-{}", std::process::id()));
     crate::certs::write(&certs, &["127.0.0.1".parse()?])?;
-    let secure =
-        crate::netbench::distributed_latency_with(scenario_path, network_s, false, Some(&certs));
+    let secure = distributed_latency(
+        scenario_path,
+        network_s,
+        LatencyRun {
+            secure: Some(&certs),
+            ..LatencyRun::default()
+        },
+    );
     let _ = std::fs::remove_dir_all(&certs);
-    let (secure_lat, _) = secure?;
+    let secure_lat = secure?.samples;
+    eprintln!("bench: the distributed loop again, in the lab topology (network namespaces)");
+    let lab = distributed_latency(
+        scenario_path,
+        network_s,
+        LatencyRun {
+            topology: crate::launch::Topology::Lab,
+            ..LatencyRun::default()
+        },
+    );
+    let e2e_latency_lab_us = match lab {
+        Ok(l) => serde_json::to_value(percentiles(l.samples.e2e_us))?,
+        Err(e) => serde_json::Value::String(format!("not measured: {e:#}")),
+    };
+    let recording = |r: &crate::rec::RecorderReport| {
+        serde_json::json!({
+            "received": r.received,
+            "recorded": r.stats.total(),
+            "derived": r.stats.derived,
+            "max_backlog": r.max_backlog,
+            "bytes": r.stats.bytes,
+        })
+    };
     // The ping-pong's message: a base command, the message of the last hop.
     let bytes = sizes.command;
     Ok(NetworkBench {
@@ -134,14 +214,13 @@ pub fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBenc
         zenoh_pingpong_bytes: bytes,
         zenoh_fanout_paced_us: percentiles(crate::netbench::fanout(sizes, 500, period)?),
         low_latency_transport: cdpr_net::NetConfig::default().with_env()?.low_latency,
-        e2e_latency_with_recording_us: percentiles(rec_lat.e2e_us),
-        recording: serde_json::json!({
-            "received": report.received,
-            "recorded": report.stats.total(),
-            "derived": report.stats.derived,
-            "max_backlog": report.max_backlog,
-            "bytes": report.stats.bytes,
-        }),
+        e2e_latency_with_recording_us: percentiles(rec.samples.e2e_us),
+        recording: recording(&report),
+        e2e_latency_with_recording_via_router_us: percentiles(rec_router.samples.e2e_us),
+        recording_via_router: recording(&report_router),
+        e2e_latency_monitored_us: percentiles(monitored.samples.e2e_us),
+        monitored_samples: monitored.monitored.unwrap_or(0),
+        e2e_latency_lab_us,
         recorder_10_cdprs: load,
         e2e_latency_secure_us: percentiles(secure_lat.e2e_us),
     })

@@ -1,7 +1,7 @@
 //! `cdpr certs`: a lab CA and one certificate per role (docs/PROTOCOL.md, "Security").
 //!
 //! Each certificate's common name is its role (`sim`, `coordinator`, `base-1` .. `base-4`,
-//! `perception`, `observer`: `cdpr_net::security::ROLES`), which the access control reads; it is
+//! `perception`, `observer`, `router`: `cdpr_net::security::ROLES`), which the access control reads; it is
 //! valid for server and client authentication (a peer both listens and connects) and names the
 //! addresses it is reached at (a Zenoh peer checks the name on connect). Generated with rcgen,
 //! the crate Zenoh itself uses.

@@ -1,11 +1,13 @@
 //! The localhost launcher of the distributed system: the sim node, four base agents and the
 //! coordinator as separate processes, in Zenoh peer mode with multicast scouting off and
 //! explicit endpoints (each process listens on its own free port and connects to every one
-//! started before it: a full mesh, no router), under a unique key prefix.
+//! started before it: a full mesh), under a unique key prefix; beside it, off the control path,
+//! a router that links to every process and serves monitoring clients on one endpoint
+//! ([`crate::router`]).
 //!
 //! The children run in their own process group, so a Ctrl-C at the terminal reaches only the
 //! launcher, which then stops them in order: the bases first (they decelerate to rest), then
-//! the coordinator and the sim. Children never outlive the launcher: dropping [`Fleet`] ends
+//! the coordinator and the sim, the router last. Children never outlive the launcher: dropping [`Fleet`] ends
 //! whatever is left.
 
 use std::net::TcpListener;
@@ -63,10 +65,28 @@ impl std::ops::DerefMut for Procs {
     }
 }
 
+/// How the processes of a run are networked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Topology {
+    /// Every process on the loopback in a full peer mesh (the control path), the monitor
+    /// router beside it ([`crate::router`]).
+    #[default]
+    Mesh,
+    /// The lab's: each agent in a network namespace of its own across a veth link, every
+    /// process a client of a router in the lab namespace ([`crate::labnet`]; needs root).
+    Lab,
+}
+
+/// The number of bases, hence of agents.
+pub const NUM_BASES: usize = cdpr_proto::NUM_BASES;
+
 /// The running processes of one CDPR.
 pub struct Fleet {
-    /// Every child, agents first.
+    /// Every child, agents first (dropped before `lab`: the processes end before their
+    /// namespaces go).
     pub procs: Procs,
+    /// The namespaces of a lab topology run.
+    pub lab: Option<crate::labnet::LabNet>,
     /// Where the sim writes its summary and trace.
     pub dir: PathBuf,
     /// The key prefix of this run.
@@ -77,6 +97,9 @@ pub struct Fleet {
     /// Every process's listening endpoint (a recorder connects to them all: peers do not
     /// forward each other's messages).
     pub endpoints: Vec<String>,
+    /// The router's endpoint: a client connected there sees every key and every message of
+    /// the run ([`crate::router`]); `None` where no router was started.
+    pub monitor_endpoint: Option<String>,
 }
 
 /// Niceness of the base agents on a shared machine. On the robots every agent has a computer
@@ -110,6 +133,48 @@ pub struct Launch<'a> {
     /// Mutual TLS and access control with the certificates in this directory (`cdpr certs`);
     /// `None`: plain TCP.
     pub secure: Option<&'a Path>,
+    /// The localhost mesh or the lab's topology.
+    pub topology: Topology,
+    /// A recorder joins the run: the sim starts it once the recorder hears every process
+    /// (`--wait-for-recorder`), so that the recording holds it from its first state.
+    pub recorded: bool,
+}
+
+impl<'a> Launch<'a> {
+    /// A real-time run of `scenario` on the localhost mesh with `controller`, the committed
+    /// policy's file, the shield on, plain TCP, no trace and no recorder: change the fields that
+    /// differ (`Launch { clock: Clock::Lockstep, ..Launch::realtime(path, "ttc") }`).
+    pub fn realtime(scenario: &'a Path, controller: &'a str) -> Self {
+        Launch {
+            scenario,
+            clock: cdpr_net::Clock::Realtime,
+            controller,
+            model: Path::new(crate::learn::DEFAULT_MODEL),
+            trace: false,
+            shield: cdpr_net::Switch::On,
+            secure: None,
+            topology: Topology::Mesh,
+            recorded: false,
+        }
+    }
+}
+
+/// A copy of `scenario` cut to its first `seconds`, written into `dir` as `name`; its path and
+/// its TOML.
+pub fn cut_scenario(
+    scenario: &Path,
+    seconds: f64,
+    dir: &Path,
+    name: &str,
+) -> Result<(PathBuf, toml::Value)> {
+    let text = std::fs::read_to_string(scenario)
+        .with_context(|| format!("cannot read {}", scenario.display()))?;
+    let mut value: toml::Value = toml::from_str(&text)?;
+    value["duration_s"] = toml::Value::Float(seconds);
+    std::fs::create_dir_all(dir)?;
+    let short = dir.join(name);
+    std::fs::write(&short, toml::to_string(&value)?)?;
+    Ok((short, value))
 }
 
 /// `endpoint` on TLS where the run is secure (`tcp/HOST:PORT` becomes `tls/HOST:PORT`).
@@ -243,6 +308,11 @@ pub fn process_command(
         .map(|a| secured(a.clone(), opts.secure.is_some()))
         .collect();
     let (mut c, nice) = unsecured_command(opts, k, &net, dir)?;
+    if k != 5 {
+        // The launcher's stdout carries its JSON (a summary, the bench's figures): what a node
+        // writes there (Zenoh logs to stdout) goes to stderr. The sim's is set apart already.
+        c.stdout(std::io::stderr());
+    }
     if let Some(certs) = opts.secure {
         for (var, value) in crate::certs::env(certs, PROCESS_NAMES[k]) {
             c.env(var, value);
@@ -293,12 +363,47 @@ fn unsecured_command(
             if opts.trace {
                 c.arg("--trace").arg(dir.join("trace.json"));
             }
+            if opts.recorded {
+                c.arg("--wait-for-recorder");
+            }
             c.args(net);
             c.stdout(std::process::Stdio::null());
             Ok((c, 0))
         }
         _ => bail!("no process {k}: a run has {}", PROCESS_NAMES.len()),
     }
+}
+
+/// The command of a run's router (`cdpr router`, [`crate::router`]): it listens on `listen`
+/// and links to every process's endpoint in `mesh`; on a secure run with the `router`
+/// certificate.
+pub fn router_command(
+    prefix: &str,
+    listen: &[String],
+    mesh: &[String],
+    secure: Option<&Path>,
+) -> Result<Command> {
+    let exe = std::env::current_exe()?;
+    let mut c = if exe.file_name().is_some_and(|f| f == "cdpr") {
+        Command::new(exe)
+    } else {
+        Command::new(sibling("cdpr")?)
+    };
+    c.args(["router", "--quiet", "--prefix", prefix]);
+    // Zenoh logs to stdout; the launcher's stdout carries its JSON.
+    c.stdout(std::io::stderr());
+    for e in listen {
+        c.args(["--listen", e]);
+    }
+    for e in mesh {
+        c.args(["--connect", e]);
+    }
+    if let Some(certs) = secure {
+        for (var, value) in crate::certs::env(certs, "router") {
+            c.env(var, value);
+        }
+    }
+    Ok(c)
 }
 
 /// A unique key prefix and a fresh directory for one run's files.
@@ -315,23 +420,97 @@ pub fn run_prefix_and_dir(kind: &str) -> Result<(String, PathBuf)> {
 impl Fleet {
     /// Starts the six processes.
     pub fn start(opts: &Launch) -> Result<Self> {
-        let ports = free_ports(6)?;
+        Ok(Self::start_with(opts, |_, _| Ok(()))?.0)
+    }
+
+    /// Starts the six processes, after `before(prefix, endpoints)` (a recorder that must hear
+    /// the run from its first state joins before the processes exist: it connects as they come
+    /// up).
+    pub fn start_with<T>(
+        opts: &Launch,
+        before: impl FnOnce(&str, &[String]) -> Result<T>,
+    ) -> Result<(Self, T)> {
+        if opts.topology == Topology::Lab {
+            return Self::start_lab(opts, before);
+        }
+        let ports = free_ports(PROCESS_NAMES.len() + 1)?;
+        let (router_port, ports) = ports.split_last().context("no ports")?;
         let (prefix, dir) = run_prefix_and_dir("run")?;
+        let secure = opts.secure.is_some();
+        let mut fleet = Fleet {
+            procs: Procs::default(),
+            lab: None,
+            dir: dir.clone(),
+            prefix: prefix.clone(),
+            sim_endpoint: secured(loopback(ports[5]), secure),
+            endpoints: ports
+                .iter()
+                .map(|p| secured(loopback(*p), secure))
+                .collect(),
+            monitor_endpoint: Some(secured(loopback(*router_port), secure)),
+        };
+        // The monitor router first: it links to each process as that one comes up.
+        let router = router_command(
+            &prefix,
+            &[secured(loopback(*router_port), secure)],
+            &fleet.endpoints,
+            opts.secure,
+        )?;
+        fleet.procs.spawn("router".into(), router, 0)?;
+        let t = before(&fleet.prefix, &fleet.endpoints)?;
+        for (k, name) in PROCESS_NAMES.iter().enumerate() {
+            let (c, nice) = process_command(opts, k, &mesh_args(&prefix, ports, k), &dir)?;
+            fleet.procs.spawn(name.to_string(), c, nice)?;
+        }
+        Ok((fleet, t))
+    }
+
+    /// [`Fleet::start_with`] in the lab topology: the namespaces, the router in the lab's,
+    /// then every process as its client.
+    fn start_lab<T>(
+        opts: &Launch,
+        before: impl FnOnce(&str, &[String]) -> Result<T>,
+    ) -> Result<(Self, T)> {
+        use crate::labnet::LabNet;
+        let lab = LabNet::create()?;
+        let (prefix, dir) = run_prefix_and_dir("lab")?;
+        let secure = opts.secure.is_some();
+        let at_lab = secured(lab.lab_router_endpoint(), secure);
         let mut fleet = Fleet {
             procs: Procs::default(),
             dir: dir.clone(),
             prefix: prefix.clone(),
-            sim_endpoint: secured(loopback(ports[5]), opts.secure.is_some()),
-            endpoints: ports
-                .iter()
-                .map(|p| secured(loopback(*p), opts.secure.is_some()))
-                .collect(),
+            sim_endpoint: at_lab.clone(),
+            endpoints: vec![at_lab.clone()],
+            monitor_endpoint: Some(at_lab),
+            lab: None,
         };
+        let listen: Vec<String> = lab
+            .router_listen()
+            .into_iter()
+            .map(|e| secured(e, secure))
+            .collect();
+        let mut router = router_command(&prefix, &listen, &[], opts.secure)?;
+        lab.in_lab(&mut router);
+        fleet.procs.spawn("router".into(), router, 0)?;
+        let t = before(&fleet.prefix, &fleet.endpoints)?;
         for (k, name) in PROCESS_NAMES.iter().enumerate() {
-            let (c, nice) = process_command(opts, k, &mesh_args(&prefix, &ports, k), &dir)?;
+            let robot = (k < NUM_BASES).then_some(k + 1);
+            let router = match robot {
+                Some(n) => lab.robot_router_endpoint(n),
+                None => lab.lab_router_endpoint(),
+            };
+            let net = ["--prefix", &prefix, "--connect", &router].map(String::from);
+            let (mut c, nice) = process_command(opts, k, &net, &dir)?;
+            c.env("CDPR_MODE", "client");
+            match robot {
+                Some(n) => lab.in_robot(&mut c, n),
+                None => lab.in_lab(&mut c),
+            }
             fleet.procs.spawn(name.to_string(), c, nice)?;
         }
-        Ok(fleet)
+        fleet.lab = Some(lab);
+        Ok((fleet, t))
     }
 
     /// Waits for the sim to finish the scenario, watching for Ctrl-C and for a child dying.
@@ -364,8 +543,8 @@ impl Fleet {
 }
 
 impl Procs {
-    /// Spawns `name` (`base-N`, `coordinator` or `sim`: the order [`Procs::shutdown`] stops
-    /// them in) with a scheduling niceness (`setpriority`, 0 = unchanged).
+    /// Spawns `name` (`base-N`, `coordinator`, `sim` or `router`: the order
+    /// [`Procs::shutdown`] stops them in) with a scheduling niceness (`setpriority`, 0 = unchanged).
     pub fn spawn(&mut self, name: String, mut c: Command, nice: i32) -> Result<()> {
         prepare_child(&mut c, nice);
         let child = c.spawn().with_context(|| format!("cannot start {name}"))?;
@@ -374,11 +553,12 @@ impl Procs {
     }
 
     /// Stops every child: SIGINT to the agents (they brake to rest and exit), then to the
-    /// coordinator and the sim; whatever is still running after a grace period is killed.
+    /// coordinator and the sim, then to the router; whatever is still running after a grace period is killed.
     pub fn shutdown(&mut self) {
-        let groups: [&[&str]; 2] = [
+        let groups: [&[&str]; 3] = [
             &["base-1", "base-2", "base-3", "base-4"],
             &["coordinator", "sim"],
+            &["router"],
         ];
         for group in groups {
             for p in self.iter_mut().filter(|p| group.contains(&p.name.as_str())) {

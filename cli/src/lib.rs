@@ -5,8 +5,11 @@
 pub mod bench;
 pub mod certs;
 pub mod chaos;
+pub mod labnet;
 pub mod launch;
 pub mod learn;
+pub mod load;
 pub mod netbench;
 pub mod plot;
 pub mod rec;
+pub mod router;

@@ -100,6 +100,7 @@ fn main() -> Result<()> {
             quiet,
             rec: recording,
             secure,
+            topology,
         } => {
             let controller = controller.unwrap_or(ControllerArg::Sac);
             if distributed && obstacle_lead_s.is_some() {
@@ -117,7 +118,11 @@ fn main() -> Result<()> {
                     trace.as_deref(),
                     &recording,
                     &secure,
+                    topology,
                 );
+            }
+            if topology != launch::Topology::Mesh {
+                bail!("--topology: for distributed runs");
             }
             if secure.secure {
                 bail!("--secure: for distributed runs (there are no links in process)");
@@ -213,6 +218,7 @@ fn main() -> Result<()> {
                 None,
                 &recording,
                 &secure,
+                launch::Topology::Mesh,
             );
             if scenario != Path::new(DEMO_SCENARIO) {
                 std::fs::remove_file(&scenario).ok();
@@ -498,6 +504,34 @@ fn main() -> Result<()> {
                 cdpr::bench::bench(&scenario, &shield_scenario, network_s)
             }
         }
+        Command::Fleet {
+            scenario,
+            cdprs,
+            duration_s,
+            model,
+            summary,
+        } => {
+            Scenario::from_file(&scenario)?;
+            launch::install_signal_handler();
+            let mut rows = Vec::new();
+            for n in cdprs {
+                let row = cdpr::load::run(&scenario, n, duration_s, &model)?;
+                eprintln!("{}", cdpr::load::table(std::slice::from_ref(&row)));
+                rows.push(row);
+            }
+            let json = serde_json::to_string_pretty(&rows)?;
+            if let Some(p) = summary {
+                std::fs::write(&p, &json)
+                    .with_context(|| format!("cannot write {}", p.display()))?;
+            }
+            println!("{json}");
+            eprintln!("{}", cdpr::load::table(&rows));
+            Ok(())
+        }
+        Command::Router { net, quiet } => cdpr::router::run(
+            cdpr::router::config(net.prefix.as_deref(), net.listen, net.connect)?,
+            quiet,
+        ),
         Command::ZenohPong {
             prefix,
             listen,
@@ -550,7 +584,7 @@ fn run_chaos(
     }
     launch::install_signal_handler();
     let scratch = CertsScratch::new()?;
-    let certs = secure.dir(&scratch.0)?;
+    let certs = secure.dir(&scratch.0, false)?;
     let run = chaos::run(
         &launch::Launch {
             scenario: scenario_path,
@@ -560,6 +594,8 @@ fn run_chaos(
             trace: false,
             shield,
             secure: certs.as_deref(),
+            topology: launch::Topology::Mesh,
+            recorded: record.is_some(),
         },
         &plan,
         record,
@@ -608,8 +644,16 @@ fn run_distributed(
     trace_path: Option<&Path>,
     recording: &RecordArgs,
     secure: &args::SecureArgs,
+    topology: launch::Topology,
 ) -> Result<()> {
     let scenario = Scenario::from_file(scenario_path)?;
+    let lab = topology == launch::Topology::Lab;
+    if lab && (recording.record.is_some() || recording.view.is_some()) {
+        bail!(
+            "--record and --view join the mesh from this process; in the lab topology run \
+             `cdpr record --client` inside the lab namespace (the launcher prints its name)"
+        );
+    }
     if controller == ControllerArg::Sac {
         // Refuse a wrong model here, with the same message the coordinator node would give.
         cdpr_policy::SacPolicy::load(model)?;
@@ -617,41 +661,58 @@ fn run_distributed(
     let controller = controller.name();
     launch::install_signal_handler();
     let scratch = CertsScratch::new()?;
-    let certs = secure.dir(&scratch.0)?;
-    let mut fleet = launch::Fleet::start(&launch::Launch {
-        scenario: scenario_path,
-        clock,
-        controller,
-        model,
-        trace: plot.is_some() || trace_path.is_some(),
-        shield,
-        secure: certs.as_deref(),
-    })?;
-    eprintln!(
-        "distributed run: 6 processes, key prefix {}, sim listening on {}",
-        fleet.prefix, fleet.sim_endpoint
-    );
-    let recorder = if recording.record.is_some() || recording.view.is_some() {
-        let info = rec::launched_run(
-            &fleet.prefix,
-            "distributed",
+    let certs = secure.dir(&scratch.0, lab)?;
+    // The recorder joins before the processes start, so that it hears the run from its first
+    // state (a lockstep run is under way within a second).
+    let (mut fleet, recorder) = launch::Fleet::start_with(
+        &launch::Launch {
+            scenario: scenario_path,
+            clock,
             controller,
             model,
-            shield.is_on(),
-            clock.as_str(),
-            scenario_path,
-        )?;
-        Some(rec::ZenohRecorder::start(rec::RecorderOptions {
-            connect: fleet.endpoints.clone(),
-            client: false,
-            info,
-            out: recording.record.clone(),
-            view: rec::start_view(recording.view)?,
-            tls: certs.as_deref().map(|d| cdpr::certs::files(d, "observer")),
-        })?)
-    } else {
-        None
-    };
+            trace: plot.is_some() || trace_path.is_some(),
+            shield,
+            secure: certs.as_deref(),
+            topology,
+            recorded: recording.record.is_some(),
+        },
+        |prefix, endpoints| {
+            if recording.record.is_none() && recording.view.is_none() {
+                return Ok(None);
+            }
+            let info = rec::launched_run(
+                prefix,
+                "distributed",
+                controller,
+                model,
+                shield.is_on(),
+                clock.as_str(),
+                scenario_path,
+            )?;
+            Ok(Some(rec::ZenohRecorder::start(rec::RecorderOptions {
+                connect: endpoints.to_vec(),
+                client: false,
+                info,
+                out: recording.record.clone(),
+                view: rec::start_view(recording.view)?,
+                tls: certs.as_deref().map(|d| cdpr::certs::files(d, "observer")),
+            })?))
+        },
+    )?;
+    match &fleet.lab {
+        None => eprintln!(
+            "distributed run: 6 processes, key prefix {}; every key and message on {} (the monitor router)",
+            fleet.prefix,
+            fleet.monitor_endpoint.as_deref().unwrap_or("-")
+        ),
+        Some(lab) => eprintln!(
+            "lab topology: each agent in its own network namespace, the router, coordinator and sim in {}; key prefix {}; every key and message on {} there (ip netns exec {} ...)",
+            lab.lab_name(),
+            fleet.prefix,
+            fleet.monitor_endpoint.as_deref().unwrap_or("-"),
+            lab.lab_name()
+        ),
+    }
     let status = fleet.wait_for_sim()?;
     fleet.shutdown();
     if !status.success() {

@@ -14,7 +14,7 @@ use serde::Deserialize;
 use zenoh::Wait;
 
 use crate::launch::{
-    Fleet, Launch, Procs, agent_niceness, free_ports, loopback, mesh_args, sibling,
+    Fleet, Launch, Procs, Topology, agent_niceness, free_ports, loopback, mesh_args, sibling,
 };
 
 /// Latency samples the sim node wrote, us.
@@ -26,48 +26,62 @@ pub struct LatencySamples {
     pub transport_us: Vec<f64>,
 }
 
-/// Runs the distributed system in real time on `scenario` (the first `seconds` of it) and returns
-/// the latency samples of the four agents.
-///
-/// With `record`, a recorder ([`crate::rec::ZenohRecorder`]) joins every process and records
-/// the run into a temporary MCAP file; its report comes back with the samples.
-pub fn distributed_latency(
-    scenario: &Path,
-    seconds: f64,
-    record: bool,
-) -> Result<(LatencySamples, Option<crate::rec::RecorderReport>)> {
-    distributed_latency_with(scenario, seconds, record, None)
+/// What joins a latency run beside the six processes.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LatencyRun<'a> {
+    /// A recorder ([`crate::rec::ZenohRecorder`]) writing a temporary MCAP file.
+    pub record: Option<RecordVia>,
+    /// A monitoring client subscribed to every key at the monitor endpoint
+    /// ([`crate::router`]), counting what it receives.
+    pub monitor: bool,
+    /// Every link over mutual TLS with the certificates in this directory (`cdpr certs`).
+    pub secure: Option<&'a Path>,
+    /// The localhost mesh or the lab topology.
+    pub topology: Topology,
 }
 
-/// [`distributed_latency`], secure with the certificates in `secure` (`cdpr certs`).
-pub fn distributed_latency_with(
-    scenario: &Path,
-    seconds: f64,
-    record: bool,
-    secure: Option<&Path>,
-) -> Result<(LatencySamples, Option<crate::rec::RecorderReport>)> {
+/// How a recorder joins a latency run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecordVia {
+    /// A peer linked to every process.
+    EveryProcess,
+    /// A client of the monitor router.
+    Router,
+}
+
+/// What a latency run measured.
+pub struct Latency {
+    /// The agents' samples.
+    pub samples: LatencySamples,
+    /// The recorder's report, where one joined.
+    pub recorder: Option<crate::rec::RecorderReport>,
+    /// Samples the monitoring client received, where one joined.
+    pub monitored: Option<u64>,
+}
+
+/// Runs the distributed system in real time on `scenario` (the first `seconds` of it) with
+/// `with` beside it, and returns the latency samples of the four agents.
+pub fn distributed_latency(scenario: &Path, seconds: f64, with: LatencyRun) -> Result<Latency> {
     let dir = std::env::temp_dir().join(format!("cdpr-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    let text = std::fs::read_to_string(scenario)
-        .with_context(|| format!("cannot read {}", scenario.display()))?;
-    let mut value: toml::Value = toml::from_str(&text)?;
-    value["duration_s"] = toml::Value::Float(seconds);
-    let short = dir.join("bench.toml");
-    std::fs::write(&short, toml::to_string(&value)?)?;
+    let (short, value) = crate::launch::cut_scenario(scenario, seconds, &dir, "bench.toml")?;
     let mut fleet = Fleet::start(&Launch {
-        scenario: &short,
-        clock: cdpr_net::Clock::Realtime,
-        controller: "apf",
-        model: std::path::Path::new(crate::learn::DEFAULT_MODEL),
-        trace: false,
-        shield: cdpr_net::Switch::On,
-        secure,
+        secure: with.secure,
+        topology: with.topology,
+        recorded: with.record.is_some(),
+        ..Launch::realtime(&short, "apf")
     })?;
-    let recorder = if record {
-        Some(crate::rec::ZenohRecorder::start(
+    let monitor_endpoint = fleet
+        .monitor_endpoint
+        .clone()
+        .context("no monitor router")?;
+    let recorder = match with.record {
+        Some(via) => Some(crate::rec::ZenohRecorder::start(
             crate::rec::RecorderOptions {
-                connect: fleet.endpoints.clone(),
-                client: false,
+                connect: match via {
+                    RecordVia::EveryProcess => fleet.endpoints.clone(),
+                    RecordVia::Router => vec![monitor_endpoint.clone()],
+                },
+                client: via == RecordVia::Router,
                 info: cdpr_record::RunInfo {
                     prefix: fleet.prefix.clone(),
                     mode: "distributed".into(),
@@ -76,15 +90,20 @@ pub fn distributed_latency_with(
                 },
                 out: Some(dir.join("bench.mcap")),
                 view: None,
-                tls: secure.map(|d| crate::certs::files(d, "observer")),
+                tls: with.secure.map(|d| crate::certs::files(d, "observer")),
             },
-        )?)
+        )?),
+        None => None,
+    };
+    let monitor = if with.monitor {
+        Some(Monitor::start(&monitor_endpoint, &fleet.prefix)?)
     } else {
         None
     };
     let status = fleet.wait_for_sim()?;
     fleet.shutdown();
     let report = recorder.map(|r| r.stop(None)).transpose()?;
+    let monitored = monitor.map(Monitor::stop).transpose()?;
     if !status.success() {
         bail!("the sim node failed ({status})");
     }
@@ -92,7 +111,60 @@ pub fn distributed_latency_with(
         .context("the sim wrote no latency samples")?;
     let _ = std::fs::remove_dir_all(&fleet.dir);
     let _ = std::fs::remove_dir_all(&dir);
-    Ok((serde_json::from_str(&lat)?, report))
+    Ok(Latency {
+        samples: serde_json::from_str(&lat)?,
+        recorder: report,
+        monitored,
+    })
+}
+
+/// A monitoring client in this process: a Zenoh client of the monitor router (with the
+/// router's transport, as docs/PROTOCOL.md asks of every client), counting every sample under
+/// the prefix.
+struct Monitor {
+    runtime: tokio::runtime::Runtime,
+    session: zenoh::Session,
+    count: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl Monitor {
+    fn start(endpoint: &str, prefix: &str) -> Result<Self> {
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()?;
+        let count = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let c = count.clone();
+        let session = runtime.block_on(async {
+            let net = cdpr_net::NetConfig {
+                mode: cdpr_net::Mode::Client,
+                connect: vec![endpoint.to_string()],
+                ..cdpr_net::NetConfig::default().with_env()?
+            };
+            let session = net.open().await?;
+            session
+                .declare_subscriber(format!("{prefix}/**"))
+                .callback(move |_| {
+                    c.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                })
+                .background()
+                .await
+                .map_err(anyhow::Error::msg)?;
+            anyhow::Ok(session)
+        })?;
+        Ok(Monitor {
+            runtime,
+            session,
+            count,
+        })
+    }
+
+    fn stop(self) -> Result<u64> {
+        let n = self.count.load(std::sync::atomic::Ordering::Relaxed);
+        self.runtime
+            .block_on(cdpr_net::close(self.session, "monitor"));
+        Ok(n)
+    }
 }
 
 /// Raw Zenoh round trips (us) of a `bytes`-long message between this process and a `cdpr

@@ -26,7 +26,7 @@ use cdpr_coordinator::Coordinator;
 use cdpr_coordinator::avoidance::AvoidanceController;
 use cdpr_net::{Mode, NetConfig};
 use cdpr_proto::NUM_BASES;
-use cdpr_proto::keys::Keys;
+use cdpr_proto::keys::{Keys, Role};
 use cdpr_proto::scenario::Scenario;
 use cdpr_record::{LiveView, RecordStats, RecordedRun, Recording, RunInfo};
 use cdpr_sim::run::TracePoint;
@@ -222,9 +222,24 @@ impl ZenohRecorder {
                         });
                     })
                     .await?;
-                    anyhow::Ok((session, sub))
+                    // Once it hears every process, the recorder holds its token: a sim started
+                    // with `--wait-for-recorder` starts the run then, so that the recording
+                    // holds it from its first state.
+                    let peers = cdpr_net::watch_peers(&session, &keys).await?;
+                    let (s2, k2) = (session.clone(), keys.clone());
+                    let token = tokio::spawn(async move {
+                        let mut heard = std::collections::BTreeSet::new();
+                        while Role::all().iter().any(|r| !heard.contains(r)) {
+                            let s = peers.recv_async().await.map_err(anyhow::Error::msg)?;
+                            if let Some((role, true)) = cdpr_net::peer_event(&k2, &s) {
+                                heard.insert(role);
+                            }
+                        }
+                        anyhow::Ok(cdpr_net::announce(&s2, &k2, Role::Recorder).await?)
+                    });
+                    anyhow::Ok((session, sub, token))
                 });
-                let (session, sub) = match setup {
+                let (session, sub, token) = match setup {
                     Ok(x) => {
                         let _ = ready_tx.send(Ok(()));
                         x
@@ -247,6 +262,8 @@ impl ZenohRecorder {
                 }
                 // Stop the subscription, then write what it had delivered.
                 rt.block_on(async {
+                    token.abort();
+                    let _ = token.await;
                     let _ = sub.undeclare().await;
                     let _ = session.close().await;
                 });

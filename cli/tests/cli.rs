@@ -112,6 +112,20 @@ fn bench_prints_the_timing_figures() {
         net["recording"]["recorded"], net["recording"]["received"],
         "every sample received is written: {net}"
     );
+    // The recorder as a client of the monitor router, a monitoring client there, the lab
+    // topology (root: network namespaces).
+    assert_eq!(
+        net["recording_via_router"]["recorded"], net["recording_via_router"]["received"],
+        "{net}"
+    );
+    assert!(net["monitored_samples"].as_u64().unwrap() > 0, "{net}");
+    for k in [
+        "e2e_latency_with_recording_via_router_us",
+        "e2e_latency_monitored_us",
+        "e2e_latency_lab_us",
+    ] {
+        assert!(net[k]["p50"].as_f64().unwrap() > 0.0, "{k}: {net}");
+    }
     let load = &net["recorder_10_cdprs"];
     assert!(load["published"].as_u64().unwrap() > 0, "{net}");
     assert!(load["recorded"].as_u64().unwrap() > 0, "{net}");

@@ -152,16 +152,7 @@ fn moving(e: &Event) -> bool {
 fn moving_fleet() -> Fleet {
     bin_dir();
     let path = root().join("scenarios/straight.toml");
-    let fleet = Fleet::start(&Launch {
-        scenario: &path,
-        clock: cdpr_net::Clock::Realtime,
-        controller: "ttc",
-        model: std::path::Path::new(cdpr::learn::DEFAULT_MODEL),
-        trace: false,
-        shield: cdpr_net::Switch::On,
-        secure: None,
-    })
-    .unwrap();
+    let fleet = Fleet::start(&Launch::realtime(&path, "ttc")).unwrap();
     let start = Instant::now();
     while !events(&fleet.dir).iter().any(moving) {
         assert!(
@@ -272,6 +263,8 @@ fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
         prefix: prefix.clone(),
         sim_endpoint: ep(ports[5]),
         endpoints: ports.iter().map(|p| ep(*p)).collect(),
+        monitor_endpoint: None,
+        lab: None,
     };
     let net = |k: usize| cdpr::launch::mesh_args(&prefix, &ports, k);
     for id in 1..=4 {
@@ -391,4 +384,75 @@ fn a_python_client_reads_the_state_and_adds_an_obstacle() {
     );
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["obstacle_seen"], true);
+}
+
+/// The monitor endpoint a launched run prints: a Python client in client mode with Zenoh's
+/// default settings, connected there alone, sees every key and every message of a real-time
+/// run (no gap and no repeat in any key's sequence numbers), and the router adds no copy to the
+/// control path (no agent refuses a repeated command). (A lockstep run, five times faster than
+/// real time here, outruns a Python client: the router then drops rather than hold the loop's
+/// publishers, and the gaps show it.)
+#[test]
+fn a_python_monitor_on_the_routers_endpoint_sees_every_message() {
+    let python = python();
+    bin_dir();
+    let dir = std::env::temp_dir().join(format!("cdpr-monitor-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("straight-short.toml");
+    let text = std::fs::read_to_string(root().join("scenarios/straight.toml"))
+        .unwrap()
+        .replace("duration_s = 60.0", "duration_s = 12.0");
+    std::fs::write(&path, text).unwrap();
+    let mut fleet = Fleet::start(&Launch::realtime(&path, "ttc")).unwrap();
+    let monitor = Command::new(&python)
+        .arg(root().join("examples/python_monitor.py"))
+        .args(["--connect", fleet.monitor_endpoint.as_deref().unwrap()])
+        .args(["--prefix", &fleet.prefix])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let status = fleet.wait_for_sim().unwrap();
+    assert!(status.success());
+    let out = monitor.wait_with_output().unwrap();
+    fleet.shutdown();
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let summary: Summary =
+        serde_json::from_str(&std::fs::read_to_string(fleet.dir.join("summary.json")).unwrap())
+            .unwrap();
+    let periods = summary.periods;
+    eprintln!("{}", serde_json::to_string_pretty(&report).unwrap());
+    let keys = report["keys"].as_object().unwrap();
+    let mut expected = vec!["state".to_string(), "telemetry/coordinator".into()];
+    for n in 1..=4 {
+        for k in ["cmd", "applied", "status"] {
+            expected.push(format!("base/{n}/{k}"));
+        }
+    }
+    for key in &expected {
+        let k = &keys
+            .get(key)
+            .unwrap_or_else(|| panic!("the monitor saw nothing on {key}: {report}"));
+        assert_eq!(k["missing"], 0, "{key}: {k}");
+        // An agent applies one command for several periods when commands are late.
+        if !key.ends_with("/applied") {
+            assert_eq!(k["repeated"], 0, "{key}: {k}");
+        }
+    }
+    // It joined within the run's first periods and heard it to the end.
+    let states = keys["state"]["count"].as_u64().unwrap();
+    assert!(states * 10 >= periods * 9, "{states} of {periods} states");
+    assert_eq!(report["undecoded"], 0, "{report}");
+    for (key, r) in report["rejected"].as_object().unwrap() {
+        for (why, n) in r.as_object().unwrap() {
+            assert_eq!(n, 0, "{key} refused {n} commands as {why}");
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -49,16 +49,7 @@ fn a_flood_of_garbage_huge_payloads_and_obstacles_leaves_the_run_going() {
             Path::new(env!("CARGO_BIN_EXE_cdpr")).parent().unwrap(),
         );
     }
-    let mut fleet = Fleet::start(&Launch {
-        scenario: &scenario,
-        clock: cdpr_net::Clock::Realtime,
-        controller: "apf",
-        model: Path::new(cdpr::learn::DEFAULT_MODEL),
-        trace: false,
-        shield: cdpr_net::Switch::On,
-        secure: None,
-    })
-    .unwrap();
+    let mut fleet = Fleet::start(&Launch::realtime(&scenario, "apf")).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let sent = Arc::new(AtomicU64::new(0));
     let rogue = {

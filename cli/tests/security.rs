@@ -248,13 +248,9 @@ fn a_secure_run_equals_the_plain_one_with_rogue_peers_commanding_beside_it() {
     let scenario = root().join("scenarios/low-obstacle.toml");
     let run = |secure: Option<&Path>| {
         let mut fleet = Fleet::start(&Launch {
-            scenario: &scenario,
             clock: cdpr_net::Clock::Lockstep,
-            controller: "apf",
-            model: Path::new(cdpr::learn::DEFAULT_MODEL),
-            trace: false,
-            shield: cdpr_net::Switch::On,
             secure,
+            ..Launch::realtime(&scenario, "apf")
         })
         .unwrap();
         // In the secure run, an observer and a perception node join every process and command

@@ -197,7 +197,7 @@ impl Node {
 /// The shared state of the callbacks and the main loop. A handler that panicked leaves it as it
 /// was: the next event carries on with it (the agent's own checks still apply).
 fn lock(m: &Mutex<Node>) -> std::sync::MutexGuard<'_, Node> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
+    cdpr_net::lock(m)
 }
 
 /// The `cdpr-coordinator` command line: parses `args` (the first is the program's name) and

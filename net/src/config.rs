@@ -213,12 +213,37 @@ impl NetConfig {
             "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5}".into(),
         )?;
         set(&mut c, "connect/exit_on_failure", "false".into())?;
+        if self.mode == Mode::Client {
+            // A client's open tries its router once by default (`timeout_ms` 0) and fails when
+            // it is not up yet: it keeps trying instead (the process is not started until then,
+            // and a signal ends it as any other).
+            set(&mut c, "connect/timeout_ms", "-1".into())?;
+        }
         set(&mut c, "transport/link/tx/lease", self.lease_ms.to_string())?;
         set(
             &mut c,
             "transport/link/tx/keep_alive",
             self.keep_alive.to_string(),
         )?;
+        if self.mode == Mode::Router {
+            // A router serves clients (monitoring, recording, perception; the agents in the
+            // lab layout) and never relays between two peers: the peers of a mesh have a link
+            // of their own, so a relayed copy would arrive twice.
+            set(
+                &mut c,
+                "routing/router/peers_failover_brokering",
+                "false".into(),
+            )?;
+        }
+        // On a link with Zenoh's default transport (to a router, or to a client with the
+        // default settings) a put takes a batch of the link's queue until the transmit task
+        // writes it, and an express message takes one of its own. Without QoS there is one
+        // queue of 2 batches (Zenoh's default), and the transmit task runs on the same thread
+        // as the callback that puts (`ZENOH_RUNTIME_ONE_THREAD`): an agent's applied velocity
+        // and status, then one more message, found no batch and were dropped after 1 ms
+        // (measured: 4 to 6 of 600 per key at 50 Hz at the monitor endpoint). 16 batches is
+        // Zenoh's largest queue; the low-latency links have no queue.
+        set(&mut c, "transport/link/tx/queue/size/data", "16".into())?;
         if self.low_latency {
             set(&mut c, "transport/unicast/lowlatency", "true".into())?;
             set(&mut c, "transport/unicast/qos/enabled", "false".into())?;

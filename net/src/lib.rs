@@ -33,6 +33,6 @@ pub use liveliness::{
 };
 pub use publish::{publisher, put, put_now};
 pub use runtime::{
-    ZENOH_RUNTIME_ONE_THREAD, block_on, close, init_log, one_zenoh_thread, run_node,
+    ZENOH_RUNTIME_ONE_THREAD, block_on, close, init_log, lock, one_zenoh_thread, run_node,
 };
 pub use subscribe::{Subscriber, decode, subscribe, subscribe_with};

@@ -73,3 +73,71 @@ pub async fn close(session: zenoh::Session, who: &str) {
         ),
     }
 }
+
+/// Locks a node's state, shared by its Zenoh callbacks and its main loop, without stalling
+/// Zenoh.
+///
+/// A callback runs on a worker of Zenoh's runtime, and a put on a low-latency link writes from
+/// the caller's thread, waiting (`block_in_place`) on the runtime to drive the socket when the
+/// write cannot finish at once. A callback that held the state's lock while it put, and a second
+/// callback that blocked on that lock on the runtime's only other worker, left nobody to drive
+/// the socket: the put never finished and the agent hung for good (a distributed lockstep run
+/// with a recorder, a slow reader, stalled this way). Where the lock is taken, the wait is
+/// therefore itself a `block_in_place`: the worker hands its work to another thread first.
+pub fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    use std::sync::TryLockError;
+    match m.try_lock() {
+        Ok(g) => g,
+        // A handler that panicked leaves the state as it was: the next event carries on.
+        Err(TryLockError::Poisoned(p)) => p.into_inner(),
+        Err(TryLockError::WouldBlock) => {
+            tokio::task::block_in_place(|| m.lock().unwrap_or_else(|p| p.into_inner()))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two callbacks of a one-worker runtime: one holds the lock while it waits on the runtime
+    /// (a timer stands in for the socket a put waits on), the other wants the lock. With a plain
+    /// `Mutex::lock` the second blocks the only worker, the timer never fires and both hang
+    /// (the work runs on a thread of its own, so a hang fails the test instead of stalling it).
+    #[test]
+    fn a_contended_lock_leaves_the_runtime_running() {
+        let (done, finished) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(1)
+                .enable_all()
+                .build()
+                .unwrap();
+            let state = std::sync::Arc::new(std::sync::Mutex::new(0u32));
+            let handle = rt.handle().clone();
+            let (s1, s2) = (state.clone(), state.clone());
+            let first = rt.spawn(async move {
+                let mut g = lock(&s1);
+                // As a low-latency put: wait on the runtime from a worker, holding the lock.
+                tokio::task::block_in_place(|| {
+                    handle.block_on(tokio::time::sleep(std::time::Duration::from_millis(50)))
+                });
+                *g += 1;
+            });
+            let second = rt.spawn(async move {
+                tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+                *lock(&s2) += 1;
+            });
+            rt.block_on(async {
+                first.await.unwrap();
+                second.await.unwrap();
+            });
+            let n = *state.lock().unwrap();
+            done.send(n).unwrap();
+        });
+        let n = finished
+            .recv_timeout(std::time::Duration::from_secs(10))
+            .expect("the runtime stalled: a callback blocked on the lock held its only worker");
+        assert_eq!(n, 2);
+    }
+}

@@ -15,6 +15,13 @@
 //! | `PREFIX/telemetry/**` | `coordinator` |
 //! | `PREFIX/obstacle/*` | `perception` |
 //! | liveliness token `PREFIX/alive/sim`, `.../coordinator`, `.../base/N` | that role only |
+//! | liveliness token `PREFIX/alive/recorder` | `observer` (a recorder) |
+//! | anything above, relayed | `router` |
+//!
+//! A `router` (the monitor endpoint of a launched run, the lab network's router: `cdpr
+//! router`) forwards what its clients put; it is trusted as infrastructure, and applies the
+//! same rules to each of its own links, so what it relays was checked against its sender's
+//! certificate where it entered.
 //!
 //! Every role may subscribe and query liveliness under the prefix (an `observer` may only
 //! read); what a process sends is not filtered (the receivers judge it).
@@ -22,7 +29,7 @@
 use serde_json::{Value, json};
 
 /// The roles a certificate can name.
-pub const ROLES: [&str; 8] = [
+pub const ROLES: [&str; 9] = [
     "sim",
     "coordinator",
     "base-1",
@@ -31,12 +38,15 @@ pub const ROLES: [&str; 8] = [
     "base-4",
     "perception",
     "observer",
+    "router",
 ];
 
 /// The liveliness key (after the prefix) a role may hold, if any.
 fn token_of(role: &str) -> Option<String> {
     match role {
         "sim" | "coordinator" => Some(format!("alive/{role}")),
+        // A recorder (an observer) that must hear a run from its start.
+        "observer" => Some("alive/recorder".into()),
         _ => role
             .strip_prefix("base-")
             .map(|n| format!("alive/base/{n}")),
@@ -104,6 +114,13 @@ pub fn access_control(prefix: &str) -> Value {
             );
         }
     }
+    allow(
+        "relay".into(),
+        &["put", "liveliness_token"],
+        "ingress",
+        vec![k("**")],
+        vec!["router"],
+    );
     allow(
         "read".into(),
         &[
@@ -189,6 +206,7 @@ mod tests {
         );
         assert_eq!(puts_of("perception"), ["cdpr/lab-a/obstacle/*"]);
         assert!(puts_of("observer").is_empty());
+        assert_eq!(puts_of("router"), ["cdpr/lab-a/**"]);
         assert_eq!(acl["default_permission"], "deny");
         // Zenoh takes it.
         let mut c = zenoh::Config::default();

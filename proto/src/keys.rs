@@ -16,6 +16,10 @@ pub enum Role {
     Coordinator,
     /// Base agent `1..=4`.
     Base(u8),
+    /// A recorder that must hear a run from its first state: it holds its token once it
+    /// hears every process, and a sim started with `--wait-for-recorder` waits for it. No
+    /// process needs it otherwise ([`Role::all`] does not list it).
+    Recorder,
 }
 
 impl Role {
@@ -25,10 +29,11 @@ impl Role {
             Role::Sim => "sim".into(),
             Role::Coordinator => "coordinator".into(),
             Role::Base(i) => format!("base/{i}"),
+            Role::Recorder => "recorder".into(),
         }
     }
 
-    /// Every role of one CDPR.
+    /// Every process of one CDPR (not the recorder).
     pub fn all() -> Vec<Role> {
         let mut v = vec![Role::Sim, Role::Coordinator];
         v.extend((1..=NUM_BASES as u8).map(Role::Base));
@@ -40,6 +45,7 @@ impl Role {
         match s {
             "sim" => Some(Role::Sim),
             "coordinator" => Some(Role::Coordinator),
+            "recorder" => Some(Role::Recorder),
             _ => {
                 let id: u8 = s.strip_prefix("base/")?.parse().ok()?;
                 (1..=NUM_BASES as u8)

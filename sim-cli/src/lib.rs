@@ -80,6 +80,10 @@ enum Command {
         /// Controller name for the summary.
         #[arg(long, default_value = "apf")]
         controller: String,
+        /// Start only once a recorder's token is there too (it holds one once it hears every
+        /// process), so that a recording holds the run from its first state.
+        #[arg(long)]
+        wait_for_recorder: bool,
     },
     /// Benchmark the simulator: control periods per wall-clock second on one thread (JSON).
     Bench {
@@ -112,6 +116,7 @@ where
             trace,
             events,
             controller,
+            wait_for_recorder,
         } => {
             let lockstep = clock.is_lockstep();
             let net = net.apply(cdpr_net::NetConfig::default())?;
@@ -131,6 +136,7 @@ where
                 events,
                 controller,
                 startup_timeout_s: 30.0,
+                wait_for_recorder,
             }))
         }
         Command::Bench { periods } => {

@@ -47,6 +47,8 @@ pub struct NodeOptions {
     pub controller: String,
     /// Wait at most this long for the other five processes before starting, s.
     pub startup_timeout_s: f64,
+    /// Wait for a recorder's token too ([`Role::Recorder`]).
+    pub wait_for_recorder: bool,
 }
 
 /// One line of the events file, per control period (`cdpr chaos` reads them: when each base
@@ -165,13 +167,18 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     // path; a liveliness query every second without news is the second source, so that a missed
     // event cannot stall the start.
     let mut alive: std::collections::BTreeSet<Role> = Default::default();
+    let mut required = Role::all();
+    if opts.wait_for_recorder {
+        required.push(Role::Recorder);
+    }
     let start_wait = Instant::now();
-    while Role::all().iter().any(|r| !alive.contains(r)) {
+    while required.iter().any(|r| !alive.contains(r)) {
         let left =
             Duration::from_secs_f64(opts.startup_timeout_s).saturating_sub(start_wait.elapsed());
         if left.is_zero() {
-            let missing: Vec<String> = Role::all()
-                .into_iter()
+            let missing: Vec<String> = required
+                .iter()
+                .copied()
                 .filter(|r| !alive.contains(r))
                 .map(|r| r.name())
                 .collect();

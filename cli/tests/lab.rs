@@ -1,0 +1,185 @@
+//! The lab topology on this machine (`cdpr run --distributed --topology lab`,
+//! `cdpr::labnet`): each agent in a network namespace of its own across a veth link, the
+//! router, the coordinator and the sim in the lab's, every process a client of the router.
+//!
+//! - A lockstep run there equals the in-process run (the topology changes the transport, not
+//!   the outcome).
+//! - A real partition (robot 2's link set down for 2 s): every base at rest within the stop
+//!   bound, the run resumes by itself after the heal and reaches its goal without contact.
+//!
+//! These need root and network namespaces (FACTS.md: they work on this kind of machine); where
+//! they cannot be made, the tests fail with `ip`'s message. The namespaces are deleted when
+//! the fleet is dropped, also when an assertion fails.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use cdpr::launch::{Fleet, Launch, Topology};
+use cdpr_chaos::analysis::{self, CarriedOut, SimEvent, StopBound};
+use cdpr_chaos::plan::FaultPlan;
+use cdpr_coordinator::ControllerKind;
+use cdpr_proto::scenario::Scenario;
+use cdpr_sim::run::{Summary, TracePoint};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn bin_dir() {
+    // SAFETY: set before any thread of this test binary spawns processes; same value always.
+    unsafe {
+        std::env::set_var(
+            "CDPR_BIN_DIR",
+            Path::new(env!("CARGO_BIN_EXE_cdpr")).parent().unwrap(),
+        );
+    }
+}
+
+/// One test at a time: both run real processes on two cores, one in real time.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn no_lab_namespaces_left() {
+    let out = Command::new("ip").args(["netns", "list"]).output().unwrap();
+    let mine = format!("cdpr-{}-", std::process::id());
+    let list = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        !list.lines().any(|l| l.starts_with(&mine)),
+        "namespaces left behind: {list}"
+    );
+}
+
+#[test]
+fn a_lockstep_run_in_the_lab_topology_equals_the_in_process_run() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let path = root().join("scenarios/low-obstacle.toml");
+    let dir = std::env::temp_dir().join(format!("cdpr-lab-lockstep-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (s, t) = (dir.join("s.json"), dir.join("t.json"));
+    let out = Command::new(env!("CARGO_BIN_EXE_cdpr"))
+        .current_dir(root())
+        .arg("run")
+        .arg(&path)
+        .args(["--distributed", "--topology", "lab", "--clock", "lockstep"])
+        .args(["--controller", "apf", "--summary"])
+        .arg(&s)
+        .arg("--trace")
+        .arg(&t)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("lab topology"), "{stderr}");
+    let lab: Summary = serde_json::from_str(&std::fs::read_to_string(&s).unwrap()).unwrap();
+    let trace: Vec<TracePoint> =
+        serde_json::from_str(&std::fs::read_to_string(&t).unwrap()).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    let scenario = Scenario::from_file(&path).unwrap();
+    let local = cdpr_closed_loop::run(&scenario, ControllerKind::Apf, true, |_| {}).unwrap();
+    let local_trace = local.recorder.trace().unwrap();
+    assert_eq!(lab.mode, "distributed");
+    assert_eq!(lab.periods, local.summary.periods);
+    assert_eq!(lab.collisions, local.summary.collisions);
+    assert!(lab.reached_goal, "{lab:#?}");
+    assert_eq!(trace.len(), local_trace.len());
+    let worst = trace
+        .iter()
+        .zip(local_trace)
+        .map(|(p, q)| (p.mp - q.mp).length())
+        .fold(0.0, f64::max);
+    eprintln!("lab topology, lockstep vs in-process: largest MP difference {worst:e} m");
+    assert_eq!(worst, 0.0, "the lab run's MP differs by {worst} m");
+    no_lab_namespaces_left();
+}
+
+fn events(dir: &Path) -> Vec<SimEvent> {
+    std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+fn moving(e: &SimEvent) -> bool {
+    e.v.iter().any(|v| v[0].hypot(v[1]) > 1e-3)
+}
+
+/// Robot 2's link set down for 2 s in the middle of a real-time run: a partition as the lab
+/// would see it (the veth down: no packet either way, the sockets learn it only from silence).
+#[test]
+fn a_real_partition_of_one_robot_stops_every_base_and_the_run_resumes_after_the_heal() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    bin_dir();
+    let dir = std::env::temp_dir().join(format!("cdpr-lab-partition-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let scenario = dir.join("straight-short.toml");
+    let text = std::fs::read_to_string(root().join("scenarios/straight.toml"))
+        .unwrap()
+        .replace("duration_s = 60.0", "duration_s = 14.0");
+    std::fs::write(&scenario, text).unwrap();
+    let mut fleet = Fleet::start(&Launch {
+        topology: Topology::Lab,
+        ..Launch::realtime(&scenario, "ttc")
+    })
+    .unwrap();
+    let start = Instant::now();
+    while !events(&fleet.dir).iter().any(moving) {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the bases never moved"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    let lab = fleet.lab.as_ref().unwrap();
+    let cut = cdpr_net::now_s();
+    lab.set_robot_link(2, false).unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    lab.set_robot_link(2, true).unwrap();
+    let heal = cdpr_net::now_s();
+    let status = fleet.wait_for_sim().unwrap();
+    let end = cdpr_net::now_s();
+    fleet.shutdown();
+    assert!(status.success());
+    let summary: Summary =
+        serde_json::from_str(&std::fs::read_to_string(fleet.dir.join("summary.json")).unwrap())
+            .unwrap();
+    let plan = FaultPlan::parse(
+        "[[fault]]\nat_s = 0.0\nduration_s = 2.0\nkind = \"partition\"\ntarget = \"base-2\"\n",
+    )
+    .unwrap();
+    let carried = CarriedOut {
+        fault: plan.faults[0].clone(),
+        start_wall_s: cut,
+        heal_wall_s: Some(heal),
+    };
+    let bound = StopBound {
+        detect_ms: 150.0,
+        decel_mps2: cdpr_base_agent::AgentConfig::default().stop_decel_mps2,
+    };
+    let ev = events(&fleet.dir);
+    let report = analysis::analyse(&[carried], &ev, &[], &[], end, bound).remove(0);
+    eprintln!("{}", serde_json::to_string_pretty(&report).unwrap());
+    drop(fleet);
+    no_lab_namespaces_left();
+    let rest = report
+        .all_at_rest_after_ms
+        .unwrap_or_else(|| panic!("not every base stopped: {report:?}"));
+    let limit = bound.ms(report.speed_at_start_mps);
+    assert!(
+        rest <= limit,
+        "at rest {rest} ms after the cut, bound {limit} ms"
+    );
+    let resumed = report
+        .resumed_after_heal_ms
+        .unwrap_or_else(|| panic!("the run never resumed: {report:?}"));
+    assert!(resumed <= 1000.0, "resumed {resumed} ms after the heal");
+    assert_eq!(summary.total_collisions(), 0, "{summary:#?}");
+    assert!(
+        report.max_stretch_mm.unwrap() < 5.0,
+        "cable stretch {report:?}"
+    );
+    // It went on along its path after the heal.
+    assert!(summary.max_cross_track_m < 0.02, "{summary:#?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
