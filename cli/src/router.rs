@@ -20,11 +20,12 @@
 //! router with the default transport, 1 of the coordinator's 400 commands per base), and with
 //! the same transport at both ends of every link a monitoring client received every one.
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use cdpr_net::{Mode, NetConfig};
 
 /// The router's network settings: router mode, the low-latency transport as every process,
-/// gossip off (the launcher gives it every link), the `CDPR_*` environment (TLS: `CDPR_TLS_*`) applied first; the
+/// gossip off (the launcher gives it every link), the `CDPR_*` environment (TLS: `CDPR_TLS_*`;
+/// `CDPR_LISTEN`, `CDPR_CONNECT` where no flag gives them) applied first; the
 /// prefix only names what it serves in its log (a router forwards every key).
 pub fn config(
     prefix: Option<&str>,
@@ -32,11 +33,22 @@ pub fn config(
     connect: Vec<String>,
 ) -> Result<NetConfig> {
     let base = NetConfig::default().with_env()?;
+    let or_env = |given: Vec<String>, env: &[String]| {
+        if given.is_empty() {
+            env.to_vec()
+        } else {
+            given
+        }
+    };
+    let listen = or_env(listen, &base.listen);
+    if listen.is_empty() {
+        bail!("cdpr router: give --listen ENDPOINT (or CDPR_LISTEN): where its clients connect");
+    }
     Ok(NetConfig {
         mode: Mode::Router,
         prefix: prefix.map_or_else(|| base.prefix.clone(), String::from),
+        connect: or_env(connect, &base.connect),
         listen,
-        connect,
         gossip: false,
         ..base
     })
@@ -64,4 +76,32 @@ pub fn run(net: NetConfig, quiet: bool) -> Result<()> {
         cdpr_net::close(session, "router").await;
         Ok(())
     })?
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_router_needs_somewhere_to_listen_and_never_relays_between_peers() {
+        let e = config(None, vec![], vec![]).unwrap_err();
+        assert!(e.to_string().contains("--listen"), "{e}");
+        let net = config(
+            Some("cdpr/lab-a"),
+            vec!["tcp/127.0.0.1:7447".into()],
+            vec!["tcp/127.0.0.1:7448".into()],
+        )
+        .unwrap();
+        assert_eq!(net.mode, Mode::Router);
+        assert_eq!(net.prefix, "cdpr/lab-a");
+        // The processes' transport, so that no link has ends that disagree on it.
+        assert_eq!(net.low_latency, NetConfig::default().low_latency);
+        let z = net.zenoh_config().unwrap();
+        assert_eq!(
+            z.get_json("routing/router/peers_failover_brokering")
+                .unwrap(),
+            "false",
+            "a router that relays between peers delivers twice"
+        );
+    }
 }

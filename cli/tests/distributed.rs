@@ -322,7 +322,10 @@ fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
                     good(seq + 2, [0.1, 0.0], now - 10.0),   // stale
                     good(seq + 3, [0.1, 0.0], now).replace("\"schema\":1", "\"schema\":9"),
                     good(seq + 4, [0.0, 0.0], now),          // valid: stand still
-                    good(seq - 5, [0.1, 0.0], now),          // replayed: older than the last
+                    // Replayed: older than every command sent (the previous round's last
+                    // valid one may have been lost or come too late under load, and a command
+                    // newer than the last one applied is no replay).
+                    good(1, [0.1, 0.0], now),
                 ];
                 for p in payloads {
                     session.put(key.clone(), p).await.unwrap();

@@ -326,4 +326,16 @@ mod tests {
         };
         assert!(bad.zenoh_config().is_err());
     }
+
+    #[test]
+    fn a_client_keeps_trying_its_router() {
+        let c = NetConfig {
+            mode: Mode::Client,
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            ..NetConfig::default()
+        };
+        let json = format!("{}", c.zenoh_config().unwrap());
+        assert!(json.contains("\"timeout_ms\":-1"), "{json}");
+        assert!(json.contains("\"exit_on_failure\":false"), "{json}");
+    }
 }
