@@ -400,12 +400,8 @@ fn a_python_monitor_on_the_routers_endpoint_sees_every_message() {
     let python = python();
     bin_dir();
     let dir = std::env::temp_dir().join(format!("cdpr-monitor-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("straight-short.toml");
-    let text = std::fs::read_to_string(root().join("scenarios/straight.toml"))
-        .unwrap()
-        .replace("duration_s = 60.0", "duration_s = 12.0");
-    std::fs::write(&path, text).unwrap();
+    let straight = root().join("scenarios/straight.toml");
+    let (path, _) = cdpr::launch::cut_scenario(&straight, 12.0, &dir, "straight.toml").unwrap();
     let mut fleet = Fleet::start(&Launch::realtime(&path, "ttc")).unwrap();
     let monitor = Command::new(&python)
         .arg(root().join("examples/python_monitor.py"))

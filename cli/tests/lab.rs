@@ -111,12 +111,8 @@ fn a_real_partition_of_one_robot_stops_every_base_and_the_run_resumes_after_the_
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     bin_dir();
     let dir = std::env::temp_dir().join(format!("cdpr-lab-partition-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let scenario = dir.join("straight-short.toml");
-    let text = std::fs::read_to_string(root().join("scenarios/straight.toml"))
-        .unwrap()
-        .replace("duration_s = 60.0", "duration_s = 14.0");
-    std::fs::write(&scenario, text).unwrap();
+    let straight = root().join("scenarios/straight.toml");
+    let (scenario, _) = cdpr::launch::cut_scenario(&straight, 14.0, &dir, "straight.toml").unwrap();
     let mut fleet = Fleet::start(&Launch {
         topology: Topology::Lab,
         ..Launch::realtime(&scenario, "ttc")
