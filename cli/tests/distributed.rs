@@ -14,6 +14,15 @@ use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::{Summary, TracePoint};
 use serde::Deserialize;
 
+/// One test of this file at a time: `cargo test` runs a binary's tests on parallel threads,
+/// and several multi-process runs at once on two cores measure each other (a monitoring client
+/// then misses messages the router dropped rather than hold the loop).
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
@@ -87,6 +96,7 @@ fn largest_mp_difference(a: &[TracePoint], b: &[TracePoint]) -> f64 {
 
 #[test]
 fn lockstep_runs_equal_in_process_runs_and_avoid_the_papers_obstacles() {
+    let _one = one_at_a_time();
     for (name, over) in [("low-obstacle", true), ("high-obstacle", false)] {
         let path = root().join(format!("scenarios/{name}.toml"));
         let (dist, dist_trace) = distributed(&path, "apf");
@@ -109,6 +119,7 @@ fn lockstep_runs_equal_in_process_runs_and_avoid_the_papers_obstacles() {
 /// the plumbing (the lead included: the obstacle moves in first), not the avoidance.
 #[test]
 fn a_learned_policy_runs_the_same_in_lockstep_and_in_process() {
+    let _one = one_at_a_time();
     let sac = cdpr_train::sac::Sac::new(Default::default(), 7);
     let w = sac.actor.to_weights(&sac.normaliser, 0.2);
     let lead = [(cdpr_policy::onnx::META_OBSTACLE_LEAD, "0.5".to_string())];
@@ -196,6 +207,7 @@ fn libc_sigkill() -> i32 {
 
 #[test]
 fn killing_a_base_agent_stops_every_base() {
+    let _one = one_at_a_time();
     // Bound: 150 ms detection plus braking from the tracking speed (< 0.2 m/s at 1 m/s^2: 0.2 s),
     // plus one period of the sim's log.
     let t = stop_time_after_killing("base-3");
@@ -205,6 +217,7 @@ fn killing_a_base_agent_stops_every_base() {
 
 #[test]
 fn killing_the_coordinator_stops_every_base() {
+    let _one = one_at_a_time();
     let t = stop_time_after_killing("coordinator");
     eprintln!(
         "killed the coordinator: every base at rest {:.0} ms later",
@@ -215,6 +228,7 @@ fn killing_the_coordinator_stops_every_base() {
 
 #[test]
 fn a_real_time_run_moves_the_platform_along_its_path() {
+    let _one = one_at_a_time();
     let dir = std::env::temp_dir().join(format!("cdpr-rt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let scenario = dir.join("short.toml");
@@ -250,6 +264,7 @@ fn a_real_time_run_moves_the_platform_along_its_path() {
 /// No base may move.
 #[test]
 fn agents_fed_garbage_nan_and_stale_commands_keep_still() {
+    let _one = one_at_a_time();
     bin_dir();
     let path = root().join("scenarios/straight.toml");
     let ports = cdpr::launch::free_ports(6).unwrap();
@@ -359,6 +374,7 @@ fn python() -> std::path::PathBuf {
 
 #[test]
 fn a_python_client_reads_the_state_and_adds_an_obstacle() {
+    let _one = one_at_a_time();
     let python = python();
     let probe = Command::new(&python).args(["-c", "import zenoh"]).output();
     match probe {
@@ -397,6 +413,7 @@ fn a_python_client_reads_the_state_and_adds_an_obstacle() {
 /// publishers, and the gaps show it.)
 #[test]
 fn a_python_monitor_on_the_routers_endpoint_sees_every_message() {
+    let _one = one_at_a_time();
     let python = python();
     bin_dir();
     let dir = std::env::temp_dir().join(format!("cdpr-monitor-{}", std::process::id()));
