@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """A monitoring client, written from docs/PROTOCOL.md only: it connects to the monitor endpoint
-of a running CDPR (one endpoint, Zenoh's default settings, client mode), subscribes to every key
+of a running CDPR (one endpoint, client mode, the processes' transport), subscribes to every key
 under the prefix and checks that it sees every message: per key, the count and the gaps and
 repeats in the messages' sequence numbers (pip install eclipse-zenoh).
 

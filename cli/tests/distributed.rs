@@ -372,6 +372,17 @@ fn python() -> std::path::PathBuf {
     "python3".into()
 }
 
+/// The JSON report a Python example printed, once it exited successfully.
+fn python_report(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 #[test]
 fn a_python_client_reads_the_state_and_adds_an_obstacle() {
     let _one = one_at_a_time();
@@ -395,18 +406,12 @@ fn a_python_client_reads_the_state_and_adds_an_obstacle() {
         .args(["--connect", &fleet.sim_endpoint, "--prefix", &fleet.prefix])
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let report = python_report(&out);
     assert_eq!(report["obstacle_seen"], true);
 }
 
-/// The monitor endpoint a launched run prints: a Python client in client mode with Zenoh's
-/// default settings, connected there alone, sees every key and every message of a real-time
+/// The monitor endpoint a launched run prints: a Python client in client mode with the
+/// processes' transport (docs/PROTOCOL.md), connected there alone, sees every key and every message of a real-time
 /// run (no gap and no repeat in any key's sequence numbers), and the router adds no copy to the
 /// control path (no agent refuses a repeated command). (A lockstep run, five times faster than
 /// real time here, outruns a Python client: the router then drops rather than hold the loop's
@@ -432,13 +437,7 @@ fn a_python_monitor_on_the_routers_endpoint_sees_every_message() {
     assert!(status.success());
     let out = monitor.wait_with_output().unwrap();
     fleet.shutdown();
-    assert!(
-        out.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let report = python_report(&out);
     let summary: Summary =
         serde_json::from_str(&std::fs::read_to_string(fleet.dir.join("summary.json")).unwrap())
             .unwrap();
