@@ -421,6 +421,10 @@ pub enum Command {
         /// Seconds of real-time distributed run for the latency figures (0: skip them).
         #[arg(long, default_value_t = 20.0)]
         network_s: f64,
+        /// Rounds of the runs without and with a recorder, alternated and pooled (the
+        /// recorder's cost measured against the same stretch of the machine's load).
+        #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..))]
+        network_rounds: u64,
         /// Only the distributed loop's figures (skips the compute benchmarks).
         #[arg(long)]
         network_only: bool,

@@ -4,7 +4,7 @@
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use cdpr_coordinator::ControllerKind;
 use cdpr_proto::scenario::Scenario;
 use serde::Serialize;
@@ -125,39 +125,50 @@ pub struct NetworkBench {
 }
 
 /// Runs the distributed loop in real time for `network_s`, then the ping-pong references.
-pub fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBench> {
+pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Result<NetworkBench> {
     eprintln!(
-        "bench: {network_s} s of the distributed loop in real time, then raw Zenoh references"
+        "bench: {network_s} s runs of the distributed loop in real time, then raw Zenoh references"
     );
     // Read before the run: a bad scenario fails at once.
     let scenario = Scenario::from_file(scenario_path)?;
     let period = std::time::Duration::from_secs_f64(scenario.params.sim.control_period_s);
     let sizes = crate::netbench::WireSizes::of(&scenario)?;
-    use crate::netbench::{LatencyRun, RecordVia, distributed_latency};
-    let lat = distributed_latency(scenario_path, network_s, LatencyRun::default())?.samples;
+    use crate::netbench::{LatencyRun, LatencySamples, RecordVia, distributed_latency};
+    // The runs without a recorder and with one alternate, `rounds` times, and each figure
+    // pools its rounds: on a shared machine the load drifts over minutes, and one run after
+    // the other would compare two moments of the machine, not the recorder.
+    let mut lat = LatencySamples::default();
+    let mut rec = LatencySamples::default();
+    let mut rec_router = LatencySamples::default();
+    let (mut report, mut report_router) = (Vec::new(), Vec::new());
+    let recorded = |via: RecordVia, samples: &mut LatencySamples, reports: &mut Vec<_>| {
+        let r = distributed_latency(
+            scenario_path,
+            network_s,
+            LatencyRun {
+                record: Some(via),
+                ..LatencyRun::default()
+            },
+        )?;
+        samples.extend(r.samples);
+        reports.push(r.recorder.context("a recorder was asked for")?);
+        anyhow::Ok(())
+    };
+    for round in 1..=rounds {
+        eprintln!("bench: round {round} of {rounds}: the loop alone");
+        lat.extend(distributed_latency(scenario_path, network_s, LatencyRun::default())?.samples);
+        eprintln!(
+            "bench: round {round} of {rounds}: the same with a recorder joined to every process"
+        );
+        recorded(RecordVia::EveryProcess, &mut rec, &mut report)?;
+        eprintln!(
+            "bench: round {round} of {rounds}: the same with the recorder a client of the monitor router"
+        );
+        recorded(RecordVia::Router, &mut rec_router, &mut report_router)?;
+    }
     if lat.e2e_us.is_empty() {
         bail!("the distributed run recorded no latency sample");
     }
-    eprintln!("bench: the same with a recorder joined to every process");
-    let rec = distributed_latency(
-        scenario_path,
-        network_s,
-        LatencyRun {
-            record: Some(RecordVia::EveryProcess),
-            ..LatencyRun::default()
-        },
-    )?;
-    let report = rec.recorder.expect("a recorder was asked for");
-    eprintln!("bench: the same with the recorder a client of the monitor router");
-    let rec_router = distributed_latency(
-        scenario_path,
-        network_s,
-        LatencyRun {
-            record: Some(RecordVia::Router),
-            ..LatencyRun::default()
-        },
-    )?;
-    let report_router = rec_router.recorder.expect("a recorder was asked for");
     eprintln!("bench: the same with a monitoring client on the monitor router");
     let monitored = distributed_latency(
         scenario_path,
@@ -195,13 +206,15 @@ pub fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBenc
         Ok(l) => serde_json::to_value(percentiles(l.samples.e2e_us))?,
         Err(e) => serde_json::Value::String(format!("not measured: {e:#}")),
     };
-    let recording = |r: &crate::rec::RecorderReport| {
+    // Over the rounds: the sums, the largest backlog and file.
+    let recording = |rs: &[crate::rec::RecorderReport]| {
         serde_json::json!({
-            "received": r.received,
-            "recorded": r.stats.total(),
-            "derived": r.stats.derived,
-            "max_backlog": r.max_backlog,
-            "bytes": r.stats.bytes,
+            "rounds": rs.len(),
+            "received": rs.iter().map(|r| r.received).sum::<u64>(),
+            "recorded": rs.iter().map(|r| r.stats.total()).sum::<u64>(),
+            "derived": rs.iter().map(|r| r.stats.derived).sum::<u64>(),
+            "max_backlog": rs.iter().map(|r| r.max_backlog).max().unwrap_or(0),
+            "bytes": rs.iter().map(|r| r.stats.bytes).max().unwrap_or(0),
         })
     };
     // The ping-pong's message: a base command, the message of the last hop.
@@ -214,9 +227,9 @@ pub fn network_bench(scenario_path: &Path, network_s: f64) -> Result<NetworkBenc
         zenoh_pingpong_bytes: bytes,
         zenoh_fanout_paced_us: percentiles(crate::netbench::fanout(sizes, 500, period)?),
         low_latency_transport: cdpr_net::NetConfig::default().with_env()?.low_latency,
-        e2e_latency_with_recording_us: percentiles(rec.samples.e2e_us),
+        e2e_latency_with_recording_us: percentiles(rec.e2e_us),
         recording: recording(&report),
-        e2e_latency_with_recording_via_router_us: percentiles(rec_router.samples.e2e_us),
+        e2e_latency_with_recording_via_router_us: percentiles(rec_router.e2e_us),
         recording_via_router: recording(&report_router),
         e2e_latency_monitored_us: percentiles(monitored.samples.e2e_us),
         monitored_samples: monitored.monitored.unwrap_or(0),
@@ -268,7 +281,12 @@ fn policy_bench(model: &Path) -> Result<(String, Percentiles, Option<serde_json:
 
 /// `cdpr bench`: the solver's, the cycle's, the simulator's, the policy's and the learner's
 /// figures, then (for `network_s` > 0) the distributed loop's, as JSON on stdout.
-pub fn bench(scenario_path: &Path, shield_path: &Path, network_s: f64) -> Result<()> {
+pub fn bench(
+    scenario_path: &Path,
+    shield_path: &Path,
+    network_s: f64,
+    rounds: usize,
+) -> Result<()> {
     let scenario = &Scenario::from_file(scenario_path)?;
     let shield_scenario = Scenario::from_file(shield_path)?;
     let policy = cdpr_policy::SacController::load(
@@ -322,7 +340,7 @@ pub fn bench(scenario_path: &Path, shield_path: &Path, network_s: f64) -> Result
     out.policy_inference_us = inference;
     out.policy_inference_onnxruntime_us = reference;
     if network_s > 0.0 {
-        out.network = Some(network_bench(scenario_path, network_s)?);
+        out.network = Some(network_bench(scenario_path, network_s, rounds)?);
     }
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())

@@ -494,14 +494,16 @@ fn main() -> Result<()> {
             scenario,
             shield_scenario,
             network_s,
+            network_rounds,
             network_only,
         } => {
+            let rounds = network_rounds as usize;
             if network_only {
-                let net = cdpr::bench::network_bench(&scenario, network_s.max(1.0))?;
+                let net = cdpr::bench::network_bench(&scenario, network_s.max(1.0), rounds)?;
                 println!("{}", serde_json::to_string_pretty(&net)?);
                 Ok(())
             } else {
-                cdpr::bench::bench(&scenario, &shield_scenario, network_s)
+                cdpr::bench::bench(&scenario, &shield_scenario, network_s, rounds)
             }
         }
         Command::Fleet {

@@ -18,12 +18,20 @@ use crate::launch::{
 };
 
 /// Latency samples the sim node wrote, us.
-#[derive(Deserialize)]
+#[derive(Deserialize, Default)]
 pub struct LatencySamples {
     /// From publishing a state to an agent applying the command computed from it.
     pub e2e_us: Vec<f64>,
     /// The same minus the coordinator's compute time for that cycle.
     pub transport_us: Vec<f64>,
+}
+
+impl LatencySamples {
+    /// Pools another run's samples with these.
+    pub fn extend(&mut self, other: LatencySamples) {
+        self.e2e_us.extend(other.e2e_us);
+        self.transport_us.extend(other.transport_us);
+    }
 }
 
 /// What joins a latency run beside the six processes.

@@ -125,6 +125,16 @@ fn resumed_within(f: &Value, limit_ms: f64) {
     );
 }
 
+/// Contact periods of a run's summary, every kind.
+fn contacts(run: &Value) -> u64 {
+    run["collisions"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c.as_u64().unwrap())
+        .sum()
+}
+
 #[test]
 fn frozen_restarted_and_cut_off_processes_stop_every_base_together_and_the_run_resumes() {
     let (dir, scenario) = short_straight("process", 27.0);
@@ -169,13 +179,7 @@ fn frozen_restarted_and_cut_off_processes_stop_every_base_together_and_the_run_r
     stopped_together(sim, PROCESS_SPREAD_MS);
     resumed_within(sim, 1000.0);
     let run = &v["run"];
-    let contacts: u64 = run["collisions"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|c| c.as_u64().unwrap())
-        .sum();
-    assert_eq!(contacts, 0, "{run}");
+    assert_eq!(contacts(run), 0, "{run}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -238,5 +242,64 @@ fn stale_skewed_and_lost_commands_are_refused_and_never_move_a_base_alone() {
         run["max_cable_stretch_m"].as_f64().unwrap() < 0.005,
         "{run}"
     );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn jittered_black_holed_and_reset_links_never_bring_contact_and_the_run_goes_on() {
+    let (dir, scenario) = short_straight("links", 24.0);
+    let v = chaos(
+        &dir,
+        &scenario,
+        r#"
+        [[fault]]
+        at_s = 3.0
+        duration_s = 5.0
+        kind = "delay"
+        target = "*"
+        delay_ms = 10.0
+        jitter_ms = 5.0
+        [[fault]]
+        at_s = 10.0
+        duration_s = 2.0
+        kind = "blackhole"
+        target = "coordinator"
+        [[fault]]
+        at_s = 16.0
+        kind = "reset"
+        target = "base-4:coordinator"
+        "#,
+    );
+    // Jitter on every link: the bytes keep their order, so no command arrives out of order
+    // and none is refused as such; nothing touches.
+    let jitter = fault(&v, "delay", "*");
+    assert_eq!(jitter["contacts_during"], 0, "{jitter}");
+    assert_eq!(jitter["rejected"]["out_of_order"], 0, "{jitter}");
+    assert_eq!(jitter["rejected"]["malformed"], 0, "{jitter}");
+    // The coordinator's links black holes (up, silent): every agent's command stream lapses
+    // and every base brakes; after the heal the broken connections are reset and the run
+    // goes on by itself.
+    let hole = fault(&v, "blackhole", "coordinator");
+    stopped_together(hole, PROCESS_SPREAD_MS);
+    resumed_within(hole, 1000.0);
+    let reasons = hole["stop_reasons"].as_array().unwrap();
+    for id in 1..=4 {
+        let name = format!("base-{id}: ");
+        assert!(
+            reasons
+                .iter()
+                .any(|r| r.as_str().unwrap().starts_with(&name)),
+            "base {id} gave no reason to stop: {hole}"
+        );
+    }
+    // One link reset: it reconnects; nothing touches, the cables stay whole.
+    let reset = fault(&v, "reset", "base-4:coordinator");
+    assert_eq!(reset["contacts_during"], 0, "{reset}");
+    let run = &v["run"];
+    assert!(
+        run["max_cable_stretch_m"].as_f64().unwrap() < 0.005,
+        "{run}"
+    );
+    assert_eq!(contacts(run), 0, "{run}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -94,6 +94,8 @@ fn bench_prints_the_timing_figures() {
         "scenarios/straight.toml",
         "--network-s",
         "5",
+        "--network-rounds",
+        "1",
     ]);
     assert!(
         out.status.success(),
@@ -108,6 +110,7 @@ fn bench_prints_the_timing_figures() {
         assert!(net[k]["p50"].as_f64().unwrap() > 0.0, "{k}: {net}");
     }
     assert!(net["recording"]["recorded"].as_u64().unwrap() > 0, "{net}");
+    assert_eq!(net["recording"]["rounds"], 1, "{net}");
     assert_eq!(
         net["recording"]["recorded"], net["recording"]["received"],
         "every sample received is written: {net}"

@@ -51,25 +51,44 @@ fn no_lab_namespaces_left() {
 
 #[test]
 fn a_lockstep_run_in_the_lab_topology_equals_the_in_process_run() {
+    lockstep_lab_run_equals_the_in_process_run(false);
+}
+
+/// The same over mutual TLS, with every process filtering by the sender's certificate: the
+/// certificates name the router's address on each robot's link (`cdpr certs --ip`).
+#[test]
+fn a_secure_lockstep_run_in_the_lab_topology_equals_the_in_process_run() {
+    lockstep_lab_run_equals_the_in_process_run(true);
+}
+
+fn lockstep_lab_run_equals_the_in_process_run(secure: bool) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let path = root().join("scenarios/low-obstacle.toml");
-    let dir = std::env::temp_dir().join(format!("cdpr-lab-lockstep-{}", std::process::id()));
+    let dir =
+        std::env::temp_dir().join(format!("cdpr-lab-lockstep-{}-{secure}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let (s, t) = (dir.join("s.json"), dir.join("t.json"));
-    let out = Command::new(env!("CARGO_BIN_EXE_cdpr"))
-        .current_dir(root())
+    let mut c = Command::new(env!("CARGO_BIN_EXE_cdpr"));
+    c.current_dir(root())
         .arg("run")
         .arg(&path)
         .args(["--distributed", "--topology", "lab", "--clock", "lockstep"])
         .args(["--controller", "apf", "--summary"])
         .arg(&s)
         .arg("--trace")
-        .arg(&t)
-        .output()
-        .unwrap();
+        .arg(&t);
+    if secure {
+        c.arg("--secure");
+    }
+    let out = c.output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert!(stderr.contains("lab topology"), "{stderr}");
+    if secure {
+        // Every process is a client of the router, on TLS (the launcher turns every endpoint
+        // into a tls/ one): the one it prints is.
+        assert!(stderr.contains("every key and message on tls/"), "{stderr}");
+    }
     let lab: Summary = serde_json::from_str(&std::fs::read_to_string(&s).unwrap()).unwrap();
     let trace: Vec<TracePoint> =
         serde_json::from_str(&std::fs::read_to_string(&t).unwrap()).unwrap();
