@@ -480,6 +480,9 @@ pub enum Command {
         /// Size of each answer, bytes.
         #[arg(long)]
         bytes: usize,
+        /// Subscribe to every key and answer nothing (one more subscriber, as a recorder).
+        #[arg(long)]
+        listener: bool,
     },
 }
 

@@ -97,6 +97,10 @@ pub struct NetworkBench {
     /// receipt (`e2e_latency_us` with no control code: what the loop's transport costs at
     /// least on this machine).
     zenoh_fanout_paced_us: Percentiles,
+    /// The same with one more process subscribed to every key, doing nothing with it: what a
+    /// recorder's traffic alone costs the transport (alternated with the plain fan-out
+    /// `--network-rounds` times, pooled).
+    zenoh_fanout_paced_with_listener_us: Percentiles,
     /// Whether Zenoh's low-latency transport was on (`CDPR_LOW_LATENCY`).
     low_latency_transport: bool,
     /// `e2e_latency_us` of a second run of the same length with a recorder joined to every
@@ -117,14 +121,31 @@ pub struct NetworkBench {
     /// `e2e_latency_us` of a run in the lab topology (each agent in its own network namespace,
     /// every process a client of a router: the router hop), or why it was not measured.
     e2e_latency_lab_us: serde_json::Value,
+    /// The same with a recorder (`cdpr record`) a client of the lab's router, in the lab's
+    /// namespace: the lab's own way to record, where every message passes the router anyway.
+    e2e_latency_lab_with_recording_us: serde_json::Value,
+    /// What that recorder received and wrote.
+    recording_in_the_lab: serde_json::Value,
     /// A recorder under ten CDPRs' traffic for the same time: messages published, recorded.
     recorder_10_cdprs: crate::netbench::RecorderLoad,
     /// `e2e_latency_us` of a run of the same length with every link over mutual TLS and the
     /// access control on (`--secure`), in the same bench run.
     e2e_latency_secure_us: Percentiles,
+    /// Secure runs that failed, and why (their samples are not in the figure).
+    secure_runs_failed: Vec<String>,
 }
 
-/// Runs the distributed loop in real time for `network_s`, then the ping-pong references.
+/// A scratch directory, removed when dropped (also on an error).
+struct RemovedOnDrop(std::path::PathBuf);
+
+impl Drop for RemovedOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Runs the distributed loop in real time for `network_s`, `rounds` times, plain, recorded
+/// and secure; the lab topology plain and recorded; then the raw Zenoh references.
 pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Result<NetworkBench> {
     eprintln!(
         "bench: {network_s} s runs of the distributed loop in real time, then raw Zenoh references"
@@ -134,9 +155,9 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
     let period = std::time::Duration::from_secs_f64(scenario.params.sim.control_period_s);
     let sizes = crate::netbench::WireSizes::of(&scenario)?;
     use crate::netbench::{LatencyRun, LatencySamples, RecordVia, distributed_latency};
-    // The runs without a recorder and with one alternate, `rounds` times, and each figure
+    // The plain runs, with a recorder and secure alternate, `rounds` times, and each figure
     // pools its rounds: on a shared machine the load drifts over minutes, and one run after
-    // the other would compare two moments of the machine, not the recorder.
+    // the other would compare two moments of the machine, not the recorder or TLS.
     let mut lat = LatencySamples::default();
     let mut rec = LatencySamples::default();
     let mut rec_router = LatencySamples::default();
@@ -154,6 +175,24 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
         reports.push(r.recorder.context("a recorder was asked for")?);
         anyhow::Ok(())
     };
+    let certs = RemovedOnDrop(
+        std::env::temp_dir().join(format!("cdpr-bench-certs-{}", std::process::id())),
+    );
+    crate::certs::write(&certs.0, &["127.0.0.1".parse()?])?;
+    let mut secure_lat = LatencySamples::default();
+    let mut secure_failures = Vec::new();
+    let secure = |into: &mut LatencySamples| {
+        let r = distributed_latency(
+            scenario_path,
+            network_s,
+            LatencyRun {
+                secure: Some(&certs.0),
+                ..LatencyRun::default()
+            },
+        )?;
+        into.extend(r.samples);
+        anyhow::Ok(())
+    };
     for round in 1..=rounds {
         eprintln!("bench: round {round} of {rounds}: the loop alone");
         lat.extend(distributed_latency(scenario_path, network_s, LatencyRun::default())?.samples);
@@ -165,6 +204,12 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
             "bench: round {round} of {rounds}: the same with the recorder a client of the monitor router"
         );
         recorded(RecordVia::Router, &mut rec_router, &mut report_router)?;
+        eprintln!("bench: round {round} of {rounds}: the same secure (mutual TLS, access control)");
+        // A failed run is reported, and the bench goes on with the others.
+        if let Err(e) = secure(&mut secure_lat) {
+            eprintln!("bench: the secure run of round {round} failed: {e:#}");
+            secure_failures.push(format!("round {round}: {e:#}"));
+        }
     }
     if lat.e2e_us.is_empty() {
         bail!("the distributed run recorded no latency sample");
@@ -180,31 +225,46 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
     )?;
     eprintln!("bench: a recorder under ten CDPRs' traffic");
     let load = crate::netbench::recorder_load(&scenario, 10, network_s)?;
-    eprintln!("bench: the distributed loop again, secure (mutual TLS, access control)");
-    let certs = std::env::temp_dir().join(format!("cdpr-bench-certs-{}", std::process::id()));
-    crate::certs::write(&certs, &["127.0.0.1".parse()?])?;
-    let secure = distributed_latency(
-        scenario_path,
-        network_s,
-        LatencyRun {
-            secure: Some(&certs),
-            ..LatencyRun::default()
-        },
-    );
-    let _ = std::fs::remove_dir_all(&certs);
-    let secure_lat = secure?.samples;
     eprintln!("bench: the distributed loop again, in the lab topology (network namespaces)");
-    let lab = distributed_latency(
-        scenario_path,
-        network_s,
-        LatencyRun {
-            topology: crate::launch::Topology::Lab,
-            ..LatencyRun::default()
-        },
+    // The lab topology (root only: network namespaces), plain and with a recorder at its
+    // router, alternated as above.
+    let (mut lab, mut lab_rec, mut lab_reports) = (
+        LatencySamples::default(),
+        LatencySamples::default(),
+        Vec::new(),
     );
-    let e2e_latency_lab_us = match lab {
-        Ok(l) => serde_json::to_value(percentiles(l.samples.e2e_us))?,
-        Err(e) => serde_json::Value::String(format!("not measured: {e:#}")),
+    let lab_runs = (|| {
+        for round in 1..=rounds {
+            let run = |record| {
+                distributed_latency(
+                    scenario_path,
+                    network_s,
+                    LatencyRun {
+                        topology: crate::launch::Topology::Lab,
+                        record,
+                        ..LatencyRun::default()
+                    },
+                )
+            };
+            eprintln!(
+                "bench: round {round} of {rounds}: the lab topology, without, then with a recorder at its router"
+            );
+            lab.extend(run(None)?.samples);
+            let r = run(Some(RecordVia::Router))?;
+            lab_rec.extend(r.samples);
+            lab_reports.push(r.recorder.context("a recorder was asked for")?);
+        }
+        anyhow::Ok(())
+    })();
+    let (e2e_latency_lab_us, e2e_latency_lab_with_recording_us) = match lab_runs {
+        Ok(()) => (
+            serde_json::to_value(percentiles(lab.e2e_us))?,
+            serde_json::to_value(percentiles(lab_rec.e2e_us))?,
+        ),
+        Err(e) => {
+            let why = serde_json::Value::String(format!("not measured: {e:#}"));
+            (why.clone(), why)
+        }
     };
     // Over the rounds: the sums, the largest backlog and file.
     let recording = |rs: &[crate::rec::RecorderReport]| {
@@ -217,6 +277,12 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
             "bytes": rs.iter().map(|r| r.stats.bytes).max().unwrap_or(0),
         })
     };
+    let (mut fanout, mut fanout_listened) = (Vec::new(), Vec::new());
+    for round in 1..=rounds {
+        eprintln!("bench: round {round} of {rounds}: raw Zenoh fan-out, then with a listener");
+        fanout.extend(crate::netbench::fanout(sizes, 500, period, false)?);
+        fanout_listened.extend(crate::netbench::fanout(sizes, 500, period, true)?);
+    }
     // The ping-pong's message: a base command, the message of the last hop.
     let bytes = sizes.command;
     Ok(NetworkBench {
@@ -225,7 +291,8 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
         zenoh_pingpong_us: percentiles(crate::netbench::pingpong(bytes, 2000, None)?),
         zenoh_pingpong_paced_us: percentiles(crate::netbench::pingpong(bytes, 500, Some(period))?),
         zenoh_pingpong_bytes: bytes,
-        zenoh_fanout_paced_us: percentiles(crate::netbench::fanout(sizes, 500, period)?),
+        zenoh_fanout_paced_us: percentiles(fanout),
+        zenoh_fanout_paced_with_listener_us: percentiles(fanout_listened),
         low_latency_transport: cdpr_net::NetConfig::default().with_env()?.low_latency,
         e2e_latency_with_recording_us: percentiles(rec.e2e_us),
         recording: recording(&report),
@@ -234,8 +301,11 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
         e2e_latency_monitored_us: percentiles(monitored.samples.e2e_us),
         monitored_samples: monitored.monitored.unwrap_or(0),
         e2e_latency_lab_us,
+        e2e_latency_lab_with_recording_us,
+        recording_in_the_lab: recording(&lab_reports),
         recorder_10_cdprs: load,
         e2e_latency_secure_us: percentiles(secure_lat.e2e_us),
+        secure_runs_failed: secure_failures,
     })
 }
 

@@ -539,7 +539,12 @@ fn main() -> Result<()> {
             listen,
             connect,
         } => cdpr::netbench::pong(&prefix, listen, connect),
-        Command::ZenohRelay { net, base, bytes } => cdpr::netbench::relay(net, base, bytes),
+        Command::ZenohRelay {
+            net,
+            base,
+            bytes,
+            listener,
+        } => cdpr::netbench::relay(net, base, bytes, listener),
     }
 }
 

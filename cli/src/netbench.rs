@@ -1,6 +1,7 @@
 //! Network figures for `cdpr bench`: the distributed loop's latency, and the raw Zenoh round
 //! trip measured in the same run as a reference.
 
+use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -82,7 +83,29 @@ pub fn distributed_latency(scenario: &Path, seconds: f64, with: LatencyRun) -> R
         .monitor_endpoint
         .clone()
         .context("no monitor router")?;
-    let recorder = match with.record {
+    // In the lab topology only the lab's namespace reaches the router: the recorder is a
+    // `cdpr record` process there, its client, as a lab would run it.
+    let mut lab_recorder = None;
+    if let Some(lab) = &fleet.lab {
+        match with.record {
+            Some(RecordVia::Router) => {
+                let mut c = Command::new(sibling("cdpr")?);
+                c.args(["record", "--client", "--connect", &monitor_endpoint])
+                    .args(["--prefix", &fleet.prefix, "--out"])
+                    .arg(dir.join("bench.mcap"))
+                    .stdout(std::process::Stdio::piped())
+                    .stderr(std::process::Stdio::null())
+                    .process_group(0);
+                lab.in_lab(&mut c);
+                lab_recorder = Some(KilledOnDrop(Some(c.spawn().context("cdpr record")?)));
+            }
+            Some(RecordVia::EveryProcess) => {
+                bail!("in the lab topology a recorder is a client of the router")
+            }
+            None => {}
+        }
+    }
+    let recorder = match with.record.filter(|_| fleet.lab.is_none()) {
         Some(via) => Some(crate::rec::ZenohRecorder::start(
             crate::rec::RecorderOptions {
                 connect: match via {
@@ -109,8 +132,20 @@ pub fn distributed_latency(scenario: &Path, seconds: f64, with: LatencyRun) -> R
         None
     };
     let status = fleet.wait_for_sim()?;
+    let report = match lab_recorder.as_mut().and_then(|r| r.0.take()) {
+        // Ctrl-C finishes its file; it prints its report.
+        Some(child) => {
+            // SAFETY: kill takes plain integers.
+            unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+            let out = child.wait_with_output()?;
+            // Its report is the pretty JSON object it prints last (Zenoh may log to stdout).
+            let text = String::from_utf8_lossy(&out.stdout);
+            let json = text.rfind("\n{\n").map_or(&text[..], |i| &text[i + 1..]);
+            Some(serde_json::from_str(json).context("the lab's recorder printed no report")?)
+        }
+        None => recorder.map(|r| r.stop(None)).transpose()?,
+    };
     fleet.shutdown();
-    let report = recorder.map(|r| r.stop(None)).transpose()?;
     let monitored = monitor.map(Monitor::stop).transpose()?;
     if !status.success() {
         bail!("the sim node failed ({status})");
@@ -124,6 +159,18 @@ pub fn distributed_latency(scenario: &Path, seconds: f64, with: LatencyRun) -> R
         recorder: report,
         monitored,
     })
+}
+
+/// A child process killed (and reaped) when dropped, also on an error.
+struct KilledOnDrop(Option<std::process::Child>);
+
+impl Drop for KilledOnDrop {
+    fn drop(&mut self) {
+        if let Some(c) = &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
 }
 
 /// A monitoring client in this process: a Zenoh client of the monitor router (with the
@@ -352,8 +399,16 @@ impl WireSizes {
 /// processes play the agents (with the agents' niceness) and answer with an applied-sized
 /// message stamped on receipt. Returns, as `e2e_latency_us` does, the time from publishing to
 /// each agent's stamp, us. Same session settings, threading and mesh as the launched nodes.
-pub fn fanout(sizes: WireSizes, rounds: usize, period: Duration) -> Result<Vec<f64>> {
-    let ports = free_ports(6)?;
+/// With `listener`, a seventh process linked to the six subscribes to every key and does
+/// nothing with what it gets: what one more subscriber of every key (a recorder's traffic,
+/// none of its work) costs the loop's transport.
+pub fn fanout(
+    sizes: WireSizes,
+    rounds: usize,
+    period: Duration,
+    listener: bool,
+) -> Result<Vec<f64>> {
+    let ports = free_ports(if listener { 7 } else { 6 })?;
     let prefix = format!("cdpr/fanout-{}", std::process::id());
     // Named as the roles they play: stopped agents first when this returns, also on an error.
     let mut relays = Procs::default();
@@ -369,6 +424,12 @@ pub fn fanout(sizes: WireSizes, rounds: usize, period: Duration) -> Result<Vec<f
             c.args(["--bytes", &sizes.command.to_string()]);
             relays.spawn("coordinator".into(), c, 0)?;
         }
+    }
+    if listener {
+        let mut c = Command::new(&cdpr);
+        c.arg("zenoh-relay").args(mesh_args(&prefix, &ports, 6));
+        c.args(["--listener", "--bytes", "0"]);
+        relays.spawn("listener".into(), c, 0)?;
     }
     let net = cdpr_net::NetConfig {
         prefix: prefix.clone(),
@@ -428,13 +489,17 @@ pub fn fanout(sizes: WireSizes, rounds: usize, period: Duration) -> Result<Vec<f
 }
 
 /// A relay process of [`fanout`]: the coordinator (four commands per state) or a base (one
-/// answer per command, stamped on receipt), answering in Zenoh callbacks as the nodes do.
-pub fn relay(net: cdpr_net::NetArgs, base: Option<u8>, bytes: usize) -> Result<()> {
+/// answer per command, stamped on receipt), answering in Zenoh callbacks as the nodes do; or,
+/// `listener`, a subscriber of every key that answers nothing.
+pub fn relay(net: cdpr_net::NetArgs, base: Option<u8>, bytes: usize, listener: bool) -> Result<()> {
     cdpr_net::block_on(async move {
         let net = net.apply(cdpr_net::NetConfig::default())?;
         let prefix = net.prefix.clone();
         let session = net.open().await?;
         let _sub = match base {
+            _ if listener => {
+                cdpr_net::subscribe_with(&session, format!("{prefix}/**"), |_| {}).await?
+            }
             None => {
                 let mut pubs = Vec::new();
                 for id in 1..=4 {

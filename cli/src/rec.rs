@@ -157,7 +157,7 @@ pub struct RecorderOptions {
 }
 
 /// What a [`ZenohRecorder`] did.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct RecorderReport {
     /// The recording's counts.
     pub stats: RecordStats,

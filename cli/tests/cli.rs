@@ -122,10 +122,17 @@ fn bench_prints_the_timing_figures() {
         "{net}"
     );
     assert!(net["monitored_samples"].as_u64().unwrap() > 0, "{net}");
+    // The lab's recorder, a `cdpr record` process at the lab's router.
+    let lab = &net["recording_in_the_lab"];
+    assert!(lab["recorded"].as_u64().unwrap() > 0, "{net}");
+    assert_eq!(lab["recorded"], lab["received"], "{net}");
+    assert_eq!(net["secure_runs_failed"], serde_json::json!([]), "{net}");
     for k in [
         "e2e_latency_with_recording_via_router_us",
         "e2e_latency_monitored_us",
         "e2e_latency_lab_us",
+        "e2e_latency_lab_with_recording_us",
+        "zenoh_fanout_paced_with_listener_us",
     ] {
         assert!(net[k]["p50"].as_f64().unwrap() > 0.0, "{k}: {net}");
     }
