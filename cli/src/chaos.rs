@@ -114,7 +114,8 @@ pub fn run(opts: &Launch, plan: &FaultPlan, record: Option<&Path>) -> Result<Cha
         .worker_threads(2)
         .enable_all()
         .build()?;
-    let ports = launch::free_ports(6)?;
+    // Held while the proxies bind their ports (port 0), so that none gets a process's port.
+    let (ports, held) = launch::reserve_ports(6)?;
     let (prefix, dir) = launch::run_prefix_and_dir("chaos")?;
     let addr = |k: usize| SocketAddr::from(([127, 0, 0, 1], ports[k]));
     // The links: process k opens one to every process before it, through a proxy.
@@ -129,6 +130,7 @@ pub fn run(opts: &Launch, plan: &FaultPlan, record: Option<&Path>) -> Result<Cha
             });
         }
     }
+    drop(held);
     let net_args = |k: usize| -> Vec<String> {
         let mut a = vec![
             "--prefix".to_string(),

@@ -187,14 +187,22 @@ pub fn secured(endpoint: String, secure: bool) -> String {
 
 /// Free TCP ports on the loopback, held until all are chosen.
 pub fn free_ports(n: usize) -> Result<Vec<u16>> {
+    Ok(reserve_ports(n)?.0)
+}
+
+/// [`free_ports`], each still bound by the listeners returned: until they drop, the kernel
+/// hands none of these ports to another socket bound to port 0 (a fault proxy of
+/// `cdpr chaos`, started after the ports are chosen).
+pub fn reserve_ports(n: usize) -> Result<(Vec<u16>, Vec<TcpListener>)> {
     let listeners: Vec<TcpListener> = (0..n)
         .map(|_| TcpListener::bind("127.0.0.1:0"))
         .collect::<std::io::Result<_>>()
         .context("no free port on 127.0.0.1")?;
-    listeners
+    let ports = listeners
         .iter()
         .map(|l| Ok(l.local_addr()?.port()))
-        .collect()
+        .collect::<Result<_>>()?;
+    Ok((ports, listeners))
 }
 
 /// The Zenoh endpoint of a loopback port.
