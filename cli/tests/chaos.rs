@@ -10,9 +10,8 @@ use std::process::Command;
 
 use serde_json::Value;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+mod support;
+use support::root;
 
 /// A copy of the straight scenario cut to `duration_s`, in a fresh directory.
 fn short_straight(tag: &str, duration_s: f64) -> (PathBuf, PathBuf) {

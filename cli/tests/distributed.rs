@@ -3,7 +3,7 @@
 //! the stop time; an agent fed garbage keeps still. Child processes never leak: the fleet ends
 //! them when dropped, even when an assertion fails.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -14,6 +14,9 @@ use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::{Summary, TracePoint};
 use serde::Deserialize;
 
+mod support;
+use support::{bin_dir, root};
+
 /// One test of this file at a time: `cargo test` runs a binary's tests on parallel threads,
 /// and several multi-process runs at once on two cores measure each other (a monitoring client
 /// then misses messages the router dropped rather than hold the loop).
@@ -21,20 +24,6 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn bin_dir() {
-    // SAFETY: set before any thread of this test binary spawns processes; same value always.
-    unsafe {
-        std::env::set_var(
-            "CDPR_BIN_DIR",
-            Path::new(env!("CARGO_BIN_EXE_cdpr")).parent().unwrap(),
-        );
-    }
 }
 
 /// Runs `cdpr run SCENARIO --distributed ARGS...` from the repository root and requires success.

@@ -11,7 +11,7 @@
 //! they cannot be made, the tests fail with `ip`'s message. The namespaces are deleted when
 //! the fleet is dropped, also when an assertion fails.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -22,19 +22,8 @@ use cdpr_coordinator::ControllerKind;
 use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::{Summary, TracePoint};
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn bin_dir() {
-    // SAFETY: set before any thread of this test binary spawns processes; same value always.
-    unsafe {
-        std::env::set_var(
-            "CDPR_BIN_DIR",
-            Path::new(env!("CARGO_BIN_EXE_cdpr")).parent().unwrap(),
-        );
-    }
-}
+mod support;
+use support::{bin_dir, root};
 
 /// One test at a time: both run real processes on two cores, one in real time.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());

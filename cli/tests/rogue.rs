@@ -4,7 +4,7 @@
 //! process dies or hangs, every base stays within its limits and clear of contact, the sim
 //! keeps at most its obstacle limit, memory stays bounded.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -14,9 +14,8 @@ use cdpr_net::{Mode, NetConfig};
 use cdpr_proto::msg::ObstacleState;
 use glam::DVec3;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+mod support;
+use support::root;
 
 /// Resident memory of a process, MB.
 fn rss_mb(pid: u32) -> Option<f64> {

@@ -14,9 +14,8 @@ use cdpr_net::{Mode, NetConfig};
 use cdpr_proto::msg::{BaseCommand, BaseStatus, Message, SCHEMA_VERSION};
 use glam::DVec2;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+mod support;
+use support::root;
 
 fn certs(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("cdpr-sec-{}-{tag}", std::process::id()));
