@@ -132,6 +132,7 @@ pub fn distributed_latency(scenario: &Path, seconds: f64, with: LatencyRun) -> R
         None
     };
     let status = fleet.wait_for_sim()?;
+    fleet.shutdown();
     let report = match lab_recorder.as_mut().and_then(|r| r.0.take()) {
         // Ctrl-C finishes its file; it prints its report.
         Some(child) => {
@@ -145,7 +146,6 @@ pub fn distributed_latency(scenario: &Path, seconds: f64, with: LatencyRun) -> R
         }
         None => recorder.map(|r| r.stop(None)).transpose()?,
     };
-    fleet.shutdown();
     let monitored = monitor.map(Monitor::stop).transpose()?;
     if !status.success() {
         bail!("the sim node failed ({status})");

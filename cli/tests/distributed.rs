@@ -137,11 +137,7 @@ struct Event {
 }
 
 fn events(dir: &Path) -> Vec<Event> {
-    std::fs::read_to_string(dir.join("events.jsonl"))
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect()
+    support::jsonl(&dir.join("events.jsonl"))
 }
 
 fn moving(e: &Event) -> bool {

@@ -123,11 +123,7 @@ fn lockstep_lab_run_equals_the_in_process_run(secure: bool) {
 }
 
 fn events(dir: &Path) -> Vec<SimEvent> {
-    std::fs::read_to_string(dir.join("events.jsonl"))
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect()
+    support::jsonl(&dir.join("events.jsonl"))
 }
 
 fn moving(e: &SimEvent) -> bool {

@@ -19,3 +19,13 @@ pub fn bin_dir() {
         );
     }
 }
+
+/// The records of a JSON-lines file that read as `T` (none if it is not there yet: a run's
+/// sim writes its events as it goes).
+pub fn jsonl<T: serde::de::DeserializeOwned>(path: &Path) -> Vec<T> {
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
