@@ -420,7 +420,7 @@ pub fn write_png(svg: &str, path: &Path) -> Result<()> {
 }
 
 /// Training curves like the paper's Fig. 7: the mean accumulated r2 of the recent training
-/// episodes against episodes (left), and the evaluation success rate against wall time (right),
+/// episodes against episodes (left), and the evaluation success rate against episodes (right),
 /// one colour per run (e.g. the two-stage run and the one-stage reference).
 #[must_use]
 pub fn training_curves(runs: &[cdpr_train::record::TrainSummary]) -> String {
@@ -470,24 +470,20 @@ pub fn training_curves(runs: &[cdpr_train::record::TrainSummary]) -> String {
         "accumulated reward",
         (nice_step(max_ep), nice_step(hi_r - lo_r)),
     );
-    let max_t = runs
-        .iter()
-        .flat_map(|r| r.evals.iter().map(|e| e.wall_s / 60.0))
-        .fold(1.0, f64::max);
     let right = Axes {
         x0: 660.0,
         y0: 40.0,
         w: 480.0,
         h: 340.0,
         lo: DVec2::ZERO,
-        hi: DVec2::new(max_t, 1.0),
+        hi: DVec2::new(max_ep, 1.0),
     };
     right.frame(
         &mut svg,
         "Evaluation success rate (deterministic policy)",
-        "wall time [min]",
+        "episodes",
         "success rate",
-        (nice_step(max_t), 0.2),
+        (nice_step(max_ep), 0.2),
     );
     for (k, r) in runs.iter().enumerate() {
         let c = COLOURS[k % COLOURS.len()];
@@ -513,7 +509,7 @@ pub fn training_curves(runs: &[cdpr_train::record::TrainSummary]) -> String {
         svg += &right.polyline(
             r.evals
                 .iter()
-                .map(|e| DVec2::new(e.wall_s / 60.0, e.report.success_rate)),
+                .map(|e| DVec2::new(e.episode as f64, e.report.success_rate)),
             &format!("stroke=\"{c}\" stroke-width=\"1.6\""),
         );
         let _ = writeln!(

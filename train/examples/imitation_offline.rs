@@ -47,7 +47,7 @@ fn main() -> anyhow::Result<()> {
             a: l,
             r: 0.0,
             s2: x,
-            done: 0.0,
+            discount: 0.99,
             teacher: l,
             teacher_w: 1.0,
         });

@@ -28,7 +28,7 @@ pub fn sac_update_ms(batch: usize, n: usize) -> f64 {
             a: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
             r: rng.random_range(-20.0..0.0),
             s2: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
-            done: 0.0,
+            discount: 0.99,
             teacher: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
             teacher_w: 1.0,
         });

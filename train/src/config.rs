@@ -95,10 +95,18 @@ pub struct Schedule {
     pub warmup_transitions: usize,
     /// Gradient updates per step of all environments (update-to-data ratio = this / `envs`).
     pub updates_per_step: usize,
+    /// Decisions summed into one stored transition before the critics bootstrap (n-step
+    /// returns, as in Rainbow and D4PG; an off-policy bias that SAC practice accepts for small
+    /// n): the reward of the target distance reaches the critics n times sooner. 1: one-step
+    /// SAC.
+    pub n_step: usize,
     /// Stop after this many updates.
     pub max_updates: u64,
     /// Stop after this much wall time, s.
     pub max_wall_s: f64,
+    /// Stop after this many training episodes (the paper's budget is counted in episodes,
+    /// Fig. 7). 0: no limit.
+    pub max_episodes: u64,
     /// Stage 1 ends when this share of the last `stage_window` training episodes reached.
     pub stage1_reach_rate: f64,
     /// Episodes of the moving windows (stage switch, progress figures).
@@ -129,8 +137,10 @@ impl Default for Schedule {
             envs: 8,
             warmup_transitions: 5_000,
             updates_per_step: 2,
+            n_step: 1,
             max_updates: 230_000,
             max_wall_s: 2_400.0,
+            max_episodes: 0,
             stage1_reach_rate: 0.8,
             stage_window: 100,
             stage1_max_updates: 40_000,
@@ -387,6 +397,7 @@ impl TrainConfig {
     /// label weight or teacher noise) and an invalid rollout configuration, naming the field.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let im = &self.imitation;
+        check_range("schedule.n_step", self.schedule.n_step as f64, 1.0, 20.0)?;
         check_positive("imitation.over_label_weight", im.over_label_weight)?;
         check_range(
             "curriculum.low_static_share",

@@ -114,4 +114,21 @@ pub struct TrainSummary {
     pub curve: Vec<CurvePoint>,
     /// Evaluations.
     pub evals: Vec<EvalPoint>,
+    /// Where this invocation's wall time went (a resumed run counts from its resumption).
+    #[serde(default)]
+    pub time: TimeSplit,
+}
+
+/// Where a run's wall time goes, s.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct TimeSplit {
+    /// Stepping the training environments (physics, collision checks, costs, observations,
+    /// the shaping potential).
+    pub simulation_s: f64,
+    /// The policy's forward passes that choose the training actions (and the teacher's labels).
+    pub inference_s: f64,
+    /// Gradient updates (SAC and behaviour cloning).
+    pub updates_s: f64,
+    /// Evaluations and rollouts inside the coordinator.
+    pub evaluation_s: f64,
 }

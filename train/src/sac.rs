@@ -71,8 +71,10 @@ pub struct Transition {
     pub r: f32,
     /// Normalised next state.
     pub s2: [f32; STATE_DIM],
-    /// 1 if the next state is terminal (no bootstrap), else 0.
-    pub done: f32,
+    /// Discount of the bootstrap from `s2`: `gamma^k` where `s2` lies `k` decisions after `s`
+    /// (1 for one-step transitions, up to `n` for n-step returns, `r` then being the discounted
+    /// sum of the `k` rewards), 0 where `s2` is terminal (no bootstrap).
+    pub discount: f32,
     /// The teacher's action for `s`, in [-1, 1] (see [`Sac::bc_weight`]).
     pub teacher: [f32; ACTION_DIM],
     /// 1 if `teacher` holds a label, 0 if not.
@@ -89,7 +91,7 @@ pub struct Replay {
     a: Vec<f32>,
     r: Vec<f32>,
     s2: Vec<f32>,
-    done: Vec<f32>,
+    discount: Vec<f32>,
     teacher: Vec<f32>,
     teacher_w: Vec<f32>,
     /// Each slot's priority for [`Sac::bc_update`] (`None`: uniform).
@@ -107,7 +109,7 @@ impl Replay {
             a: vec![0.0; capacity * ACTION_DIM],
             r: vec![0.0; capacity],
             s2: vec![0.0; capacity * STATE_DIM],
-            done: vec![0.0; capacity],
+            discount: vec![0.0; capacity],
             teacher: vec![0.0; capacity * ACTION_DIM],
             teacher_w: vec![0.0; capacity],
             priorities: None,
@@ -139,7 +141,7 @@ impl Replay {
         self.a[k * ACTION_DIM..(k + 1) * ACTION_DIM].copy_from_slice(&t.a);
         self.r[k] = t.r;
         self.s2[k * STATE_DIM..(k + 1) * STATE_DIM].copy_from_slice(&t.s2);
-        self.done[k] = t.done;
+        self.discount[k] = t.discount;
         self.teacher[k * ACTION_DIM..(k + 1) * ACTION_DIM].copy_from_slice(&t.teacher);
         self.teacher_w[k] = t.teacher_w;
         if let Some(p) = self.priorities.as_mut() {
@@ -156,7 +158,7 @@ impl Replay {
             a: Vec::with_capacity(idx.len() * ACTION_DIM),
             r: Vec::with_capacity(idx.len()),
             s2: Vec::with_capacity(idx.len() * STATE_DIM),
-            done: Vec::with_capacity(idx.len()),
+            discount: Vec::with_capacity(idx.len()),
             teacher: Vec::with_capacity(idx.len() * ACTION_DIM),
             teacher_w: Vec::with_capacity(idx.len()),
         };
@@ -165,7 +167,7 @@ impl Replay {
             b.a.extend_from_slice(&self.a[k * ACTION_DIM..(k + 1) * ACTION_DIM]);
             b.r.push(self.r[k]);
             b.s2.extend_from_slice(&self.s2[k * STATE_DIM..(k + 1) * STATE_DIM]);
-            b.done.push(self.done[k]);
+            b.discount.push(self.discount[k]);
             b.teacher
                 .extend_from_slice(&self.teacher[k * ACTION_DIM..(k + 1) * ACTION_DIM]);
             b.teacher_w.push(self.teacher_w[k]);
@@ -180,7 +182,7 @@ struct Batch {
     a: Vec<f32>,
     r: Vec<f32>,
     s2: Vec<f32>,
-    done: Vec<f32>,
+    discount: Vec<f32>,
     teacher: Vec<f32>,
     teacher_w: Vec<f32>,
 }
@@ -508,7 +510,8 @@ impl Sac {
         let alpha = self.alpha();
         let (dev, inner) = (self.device.clone(), self.inner.clone());
 
-        // Bellman target, without gradients: y = s r + gamma (1 - d) (min Q'(s', a') - alpha log pi(a'|s')).
+        // Bellman target, without gradients: y = s r + g (min Q'(s', a') - alpha log pi(a'|s')),
+        // g the transition's discount (gamma^k after k decisions, 0 at a terminal state).
         let s2 = tensor2(b.s2, n, STATE_DIM, &inner);
         let eps2 = tensor2(self.gaussian(n), n, ACTION_DIM, &inner);
         let (a2, logp2) = self.actor.valid().sample(s2.clone(), eps2);
@@ -519,8 +522,8 @@ impl Sac {
             .min_pair(self.target.q2.forward(s2, a2))
             .sub(logp2.mul_scalar(alpha));
         let r = tensor2(b.r, n, 1, &inner).mul_scalar(cfg.reward_scale);
-        let not_done = tensor2(b.done, n, 1, &inner).neg().add_scalar(1.0);
-        let y = r.add(not_done.mul(q_next).mul_scalar(cfg.gamma));
+        let discount = tensor2(b.discount, n, 1, &inner);
+        let y = r.add(discount.mul(q_next));
         let y = y.autodiff();
 
         // Critics.
@@ -637,7 +640,7 @@ mod tests {
                 a: label,
                 r: 0.0,
                 s2: s,
-                done: 0.0,
+                discount: 0.99,
                 teacher: label,
                 teacher_w: 1.0,
             });

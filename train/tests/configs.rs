@@ -1,5 +1,6 @@
-//! The settings files that produce the shipped models (`models/recipe/*.toml`) and the teacher
-//! settings of `config/detour-*.toml` parse and validate, so that the commands the docs give
+//! The settings files that produce the shipped models (`models/recipe/*.toml`,
+//! `config/sac-scratch.toml`) and the teacher settings of `config/detour-*.toml` parse and
+//! validate, so that the commands the docs give
 //! still run; and the older flat layout of training settings loads as the grouped one.
 
 use std::path::Path;
@@ -34,6 +35,17 @@ fn every_recipe_of_the_shipped_models_parses_and_validates() {
         cfg.validate()
             .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     }
+}
+
+#[test]
+fn the_plain_sac_configuration_has_no_teacher_and_the_papers_budget() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sac-scratch.toml");
+    let cfg = read_config(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    cfg.validate().expect("valid");
+    assert!(!cfg.imitation.teacher, "plain SAC imitates no teacher");
+    assert_eq!(cfg.imitation.updates, 0);
+    assert_eq!(cfg.schedule.max_episodes, 50_000);
+    assert!(cfg.schedule.max_wall_s <= 7_200.0);
 }
 
 #[test]

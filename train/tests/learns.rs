@@ -29,7 +29,7 @@ fn the_policy_climbs_the_critic() {
             a,
             r: a[0] - a[1],
             s2: s,
-            done: 1.0,
+            discount: 0.0,
             teacher: [0.0; cdpr_oac::ACTION_DIM],
             teacher_w: 0.0,
         });

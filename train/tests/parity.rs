@@ -35,7 +35,7 @@ fn tract_runs_the_export_like_the_training_network() {
             a: [0.1; 8],
             r: -(k as f32 % 7.0),
             s2: *s,
-            done: 0.0,
+            discount: 0.99,
             teacher: [0.0; cdpr_oac::ACTION_DIM],
             teacher_w: 0.0,
         });

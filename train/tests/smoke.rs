@@ -652,6 +652,43 @@ fn without_a_teacher_the_run_is_plain_sac() {
 }
 
 #[test]
+fn n_step_returns_are_seeded_and_change_the_run() {
+    let plain = |n_step: usize| {
+        with(ten_updates(), |c| {
+            c.imitation.teacher = false;
+            c.schedule.n_step = n_step;
+        })
+    };
+    assert_seeded_and_effective(|on| plain(if on { 3 } else { 1 }), "schedule.n_step");
+    let bad = with(plain(0), |_| {});
+    assert!(bad.validate().is_err(), "n_step 0 was accepted");
+}
+
+#[test]
+fn a_run_stops_at_its_episode_budget_and_says_where_its_time_went() {
+    // Episodes of 1 s (10 decisions) on 4 environments: 12 episodes take 3 steps of 10.
+    let mut cfg = with(tiny(1), |c| {
+        c.imitation.teacher = false;
+        c.schedule.max_updates = 1_000_000;
+        c.schedule.max_episodes = 12;
+        c.schedule.warmup_transitions = 40;
+        c.schedule.eval_every_updates = 1000;
+    });
+    cfg.env.max_episode_s = 1.0;
+    let mut t = Trainer::new(cfg, Params::default());
+    let summary = t.run(|_| {}, |_, _| {});
+    assert!(
+        (12..16).contains(&summary.episodes),
+        "{} episodes for a budget of 12",
+        summary.episodes
+    );
+    assert!(summary.updates > 0 && summary.updates < 1_000_000);
+    let time = summary.time;
+    assert!(time.simulation_s > 0.0 && time.inference_s > 0.0 && time.updates_s > 0.0);
+    assert!(time.simulation_s + time.inference_s + time.updates_s <= summary.wall_s + 1e-6);
+}
+
+#[test]
 fn failed_episodes_of_the_policy_are_stored_again_and_the_teachers_are_not() {
     // Episodes of 1 s (10 decisions) all time out. After the warm-up the policy drives every
     // episode (teacher_share 0), or the teacher does (teacher_share 1).

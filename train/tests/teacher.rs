@@ -149,7 +149,7 @@ fn behaviour_cloning_moves_the_policy_towards_the_teacher() {
             a: label,
             r: res.reward as f32,
             s2: x[1],
-            done: 0.0,
+            discount: 0.99,
             teacher: label,
             teacher_w: 1.0,
         });

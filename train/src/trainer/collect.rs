@@ -10,6 +10,7 @@ impl Trainer {
         if self.obs.len() != self.envs.len() {
             self.obs = self.envs.iter_mut().map(|e| e.observe()).collect();
         }
+        let t_infer = Instant::now();
         let x = self.sac.normalise(&self.obs);
         let scale = self.action_scale_mps();
         let warming_up = self.replay.len() < self.cfg.schedule.warmup_transitions;
@@ -55,6 +56,8 @@ impl Trainer {
                 }
             }
         }
+        self.time.inference_s += t_infer.elapsed().as_secs_f64();
+        let t_sim = Instant::now();
         let share = self.teacher_share_now();
         let (k_phi, gamma) = (
             self.cfg.shaping.potential_per_m,
@@ -79,15 +82,23 @@ impl Trainer {
                 a,
                 r: shaped as f32,
                 s2: std::array::from_fn(|j| s2n[j]),
-                done: if r.outcome.terminal() { 1.0 } else { 0.0 },
+                discount: if r.outcome.terminal() {
+                    0.0
+                } else {
+                    gamma as f32
+                },
                 teacher: labels[k].unwrap_or([0.0; ACTION_DIM]),
                 teacher_w: label_w[k],
             };
-            self.replay.push(&tr);
             self.transitions += 1;
             let teacher_drives = self.teacher.as_ref().is_some_and(|t| t.drives(k));
-            if self.cfg.imitation.failure_replays > 0 && !teacher_drives {
-                self.episode[k].push(tr);
+            let pending = &mut self.pending[k];
+            pending.push_back(tr);
+            for tr in n_step_ready(pending, self.cfg.schedule.n_step, r.outcome.done()) {
+                self.replay.push(&tr);
+                if self.cfg.imitation.failure_replays > 0 && !teacher_drives {
+                    self.episode[k].push(tr);
+                }
             }
             if r.outcome.done() {
                 self.episodes += 1;
@@ -120,6 +131,7 @@ impl Trainer {
                 self.obs[k] = s2;
             }
         }
+        self.time.simulation_s += t_sim.elapsed().as_secs_f64();
     }
 
     /// One rollout of the current policy inside the coordinator (`crate::deploy`); its labelled
@@ -151,7 +163,7 @@ impl Trainer {
                 a: l,
                 r: 0.0,
                 s2: s,
-                done: 1.0,
+                discount: 0.0,
                 teacher: l,
                 teacher_w: self.label_weight(raw, None),
             });
@@ -170,6 +182,46 @@ impl Trainer {
     }
 }
 
+/// The n-step transitions that `pending` (one environment's one-step transitions, oldest first)
+/// completes: the oldest once `n` are held, or all of them when the episode has ended
+/// (`episode_done`), each folded up to the episode's last transition. Those returned leave
+/// `pending`.
+fn n_step_ready(
+    pending: &mut VecDeque<Transition>,
+    n: usize,
+    episode_done: bool,
+) -> Vec<Transition> {
+    let mut out = Vec::new();
+    if episode_done {
+        while !pending.is_empty() {
+            out.push(fold(pending.make_contiguous()));
+            pending.pop_front();
+        }
+    } else if pending.len() >= n.max(1) {
+        out.push(fold(&pending.make_contiguous()[..n.max(1)]));
+        pending.pop_front();
+    }
+    out
+}
+
+/// One transition from consecutive ones of an episode: the first's state, action and label, the
+/// discounted sum of their rewards, the last's next state, and the product of their discounts
+/// (0 if the last reached a terminal state). One transition folds to itself.
+fn fold(steps: &[Transition]) -> Transition {
+    let mut out = steps[0];
+    let mut r = 0.0f32;
+    let mut discount = 1.0f32;
+    for t in steps {
+        r += discount * t.r;
+        discount *= t.discount;
+    }
+    let last = steps[steps.len() - 1];
+    out.r = r;
+    out.s2 = last.s2;
+    out.discount = discount;
+    out
+}
+
 /// The shaping potential's distance: from the MP to the target, horizontally, the shortest way
 /// around the obstacle's disk inflated by `margin_m`, plus the height difference.
 pub fn detour_distance_m(env: &Env, margin_m: f64) -> f64 {
@@ -179,4 +231,67 @@ pub fn detour_distance_m(env: &Env, margin_m: f64) -> f64 {
     let r = o.radius_m() + margin_m;
     cdpr_oac::geometry::geodesic_around_disk(mp.truncate(), t.truncate(), o.p.truncate(), r)
         + (t.z - mp.z).abs()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn step(r: f32, discount: f32, s2: f32) -> Transition {
+        Transition {
+            s: [r; STATE_DIM],
+            a: [0.0; ACTION_DIM],
+            r,
+            s2: [s2; STATE_DIM],
+            discount,
+            teacher: [0.0; ACTION_DIM],
+            teacher_w: 0.0,
+        }
+    }
+
+    #[test]
+    fn one_step_transitions_pass_through_unchanged() {
+        let mut q = VecDeque::new();
+        let t = step(-2.0, 0.99, 5.0);
+        q.push_back(t);
+        assert_eq!(n_step_ready(&mut q, 1, false), vec![t]);
+        assert!(q.is_empty());
+    }
+
+    #[test]
+    fn three_step_returns_sum_discounted_rewards_and_bootstrap_three_decisions_later() {
+        let mut q = VecDeque::new();
+        q.push_back(step(1.0, 0.5, 1.0));
+        assert!(n_step_ready(&mut q, 3, false).is_empty());
+        q.push_back(step(2.0, 0.5, 2.0));
+        assert!(n_step_ready(&mut q, 3, false).is_empty());
+        q.push_back(step(4.0, 0.5, 3.0));
+        let out = n_step_ready(&mut q, 3, false);
+        assert_eq!(out.len(), 1);
+        // 1 + 0.5 * 2 + 0.25 * 4, bootstrapped from the third's next state with 0.5^3.
+        assert_eq!(out[0].r, 3.0);
+        assert_eq!(out[0].discount, 0.125);
+        assert_eq!(out[0].s2[0], 3.0);
+        assert_eq!(out[0].s[0], 1.0);
+        assert_eq!(q.len(), 2);
+    }
+
+    #[test]
+    fn an_ended_episode_flushes_every_pending_transition_without_bootstrap_past_a_terminal() {
+        let mut q = VecDeque::new();
+        q.push_back(step(1.0, 0.5, 1.0));
+        assert!(n_step_ready(&mut q, 3, false).is_empty());
+        q.push_back(step(2.0, 0.0, 2.0)); // terminal
+        let out = n_step_ready(&mut q, 3, true);
+        assert_eq!(out.len(), 2);
+        assert_eq!((out[0].r, out[0].discount), (2.0, 0.0));
+        assert_eq!((out[1].r, out[1].discount), (2.0, 0.0));
+        assert!(q.is_empty());
+        // A truncated episode (the last not terminal) still bootstraps, over fewer decisions.
+        q.push_back(step(1.0, 0.5, 1.0));
+        q.push_back(step(2.0, 0.5, 2.0));
+        let out = n_step_ready(&mut q, 3, true);
+        assert_eq!((out[0].r, out[0].discount), (2.0, 0.25));
+        assert_eq!((out[1].r, out[1].discount), (2.0, 0.5));
+    }
 }

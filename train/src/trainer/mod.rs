@@ -25,7 +25,7 @@ use crate::env::{Env, EpisodeStats};
 use crate::error::TrainError;
 use crate::eval::{BatchPolicy, EvalReport, PolicyController, evaluate};
 use crate::nets::{dense, load_dense};
-use crate::record::{Checkpoint, CurvePoint, EvalPoint, TrainSummary};
+use crate::record::{Checkpoint, CurvePoint, EvalPoint, TimeSplit, TrainSummary};
 use crate::sac::{Replay, Sac, Transition, UpdateStats};
 
 mod collect;
@@ -86,6 +86,11 @@ pub struct Trainer {
     /// Each environment's transitions of its current episode (kept for `failure_replays`).
     episode: Vec<Vec<Transition>>,
     failure_transitions: u64,
+    /// Each environment's one-step transitions not yet folded into an n-step one
+    /// (`schedule.n_step`).
+    pending: Vec<VecDeque<Transition>>,
+    /// Where this invocation's time went.
+    time: TimeSplit,
 }
 
 fn stage_of(k: u8) -> RewardStage {
@@ -140,6 +145,8 @@ impl Trainer {
             averager: Averager::new(cfg.averaging.clone()),
             episode: vec![Vec::new(); cfg.schedule.envs],
             failure_transitions: 0,
+            pending: vec![VecDeque::new(); cfg.schedule.envs],
+            time: TimeSplit::default(),
             cfg,
             params,
         }

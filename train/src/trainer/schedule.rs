@@ -43,23 +43,30 @@ impl Trainer {
         let mut next_deploy = (every > 0).then(|| next_multiple(self.total_updates(), every));
         loop {
             let w = wall(&start, self.wall_before_s);
-            if self.total_updates() >= sched.max_updates || w >= sched.max_wall_s {
+            let episodes_spent = sched.max_episodes > 0 && self.episodes >= sched.max_episodes;
+            if self.total_updates() >= sched.max_updates || w >= sched.max_wall_s || episodes_spent
+            {
                 break;
             }
             self.collect();
             if self.replay.len() >= sched.warmup_transitions {
+                let t = Instant::now();
                 updates_since_log += if self.imitating() {
                     self.imitation_updates()
                 } else {
                     self.sac_updates()
                 };
+                self.time.updates_s += t.elapsed().as_secs_f64();
             }
             self.maybe_average();
             self.maybe_switch_stage();
             if let Some(n) = next_deploy.filter(|n| self.imitating() && self.total_updates() >= *n)
             {
                 next_deploy = Some(n + every);
-                if let Some(line) = self.deploy_rollout() {
+                let t = Instant::now();
+                let line = self.deploy_rollout();
+                self.time.evaluation_s += t.elapsed().as_secs_f64();
+                if let Some(line) = line {
                     log(&line);
                 }
             }
@@ -147,7 +154,9 @@ impl Trainer {
         log: &mut impl FnMut(&str),
         save: &mut impl FnMut(&Checkpoint, Option<&PolicyWeights>),
     ) -> bool {
+        let t = Instant::now();
         let report = self.evaluate();
+        self.time.evaluation_s += t.elapsed().as_secs_f64();
         let better = self.best.is_none_or(|(b, _)| report.success_rate >= b);
         // Candidates: the imitation's policies (the teacher weighs every cost) and stage 2's;
         // not stage 1's, which ignores most costs.
@@ -190,7 +199,7 @@ impl Trainer {
         self.curve.push(p);
         let st = self.last_stats;
         format!(
-            "{} | episodes {} ({} by the teacher) | steps {}{} | updates {} ({:.1}/s) | return r2 {:.0} | reach {:.2} | success {:.2} | alpha {:.3} | q {:.1} | bc {:.4} | t {:.0}s",
+            "{} | episodes {} ({} by the teacher) | steps {}{} | updates {} ({:.1}/s) | return r2 {:.0} | reach {:.2} | success {:.2} | alpha {:.3} | q {:.1} | bc {:.4} | t {:.0}s (sim {:.0}, inference {:.0}, updates {:.0}, eval {:.0})",
             if self.imitating() {
                 "imitation".to_string()
             } else {
@@ -212,7 +221,11 @@ impl Trainer {
             st.alpha,
             st.q_mean,
             st.bc_loss,
-            w
+            w,
+            self.time.simulation_s,
+            self.time.inference_s,
+            self.time.updates_s,
+            self.time.evaluation_s
         )
     }
 
@@ -286,6 +299,7 @@ impl Trainer {
             losses_finite: self.losses_finite,
             curve: self.curve.clone(),
             evals: self.evals.clone(),
+            time: self.time,
         }
     }
 }
