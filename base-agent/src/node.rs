@@ -298,9 +298,10 @@ async fn run(cli: Cli) -> Result<()> {
     let keys = net.keys()?;
     let session = net.open().await?;
     let lockstep = cli.clock.is_lockstep();
+    let delivery = cdpr_net::Delivery::for_clock(cli.clock);
     let sim_motors = match cli.motors {
         MotorsKind::Sim => Some(SimMotors {
-            publisher: cdpr_net::publisher(&session, keys.applied(id)).await?,
+            publisher: cdpr_net::publisher(&session, keys.applied(id), delivery).await?,
             base_id: id,
         }),
         MotorsKind::DryRun => None,
@@ -316,7 +317,7 @@ async fn run(cli: Cli) -> Result<()> {
         core: AgentCore::new(id, agent_config, Role::all()),
         sim_motors,
         dry: DryRun::default(),
-        status_pub: cdpr_net::publisher(&session, keys.status(id)).await?,
+        status_pub: cdpr_net::publisher(&session, keys.status(id), delivery).await?,
         lockstep,
         period_s: cli.period_s,
         pending: None,

@@ -246,7 +246,12 @@ pub fn pingpong(bytes: usize, rounds: usize, pace: Option<Duration>) -> Result<V
             ..cdpr_net::NetConfig::default().with_env()?
         };
         let session = net.open().await?;
-        let ping = cdpr_net::publisher(&session, format!("{prefix}/ping")).await?;
+        let ping = cdpr_net::publisher(
+            &session,
+            format!("{prefix}/ping"),
+            cdpr_net::Delivery::Latest,
+        )
+        .await?;
         let pong = session
             .declare_subscriber(format!("{prefix}/pong"))
             .await
@@ -310,7 +315,12 @@ pub fn pong(prefix: &str, listen: Vec<String>, connect: Vec<String>) -> Result<(
             .declare_subscriber(format!("{prefix}/ping"))
             .await
             .map_err(anyhow::Error::msg)?;
-        let pong = cdpr_net::publisher(&session, format!("{prefix}/pong")).await?;
+        let pong = cdpr_net::publisher(
+            &session,
+            format!("{prefix}/pong"),
+            cdpr_net::Delivery::Latest,
+        )
+        .await?;
         let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
         loop {
             tokio::select! {
@@ -440,7 +450,12 @@ pub fn fanout(
     };
     cdpr_net::block_on(async move {
         let session = net.open().await?;
-        let state = cdpr_net::publisher(&session, format!("{prefix}/state")).await?;
+        let state = cdpr_net::publisher(
+            &session,
+            format!("{prefix}/state"),
+            cdpr_net::Delivery::Latest,
+        )
+        .await?;
         let applied = cdpr_net::subscribe(&session, format!("{prefix}/applied/*")).await?;
         let mut e2e = Vec::with_capacity(4 * rounds);
         let mut ticker = tokio::time::interval(period);
@@ -503,7 +518,14 @@ pub fn relay(net: cdpr_net::NetArgs, base: Option<u8>, bytes: usize, listener: b
             None => {
                 let mut pubs = Vec::new();
                 for id in 1..=4 {
-                    pubs.push(cdpr_net::publisher(&session, format!("{prefix}/cmd/{id}")).await?);
+                    pubs.push(
+                        cdpr_net::publisher(
+                            &session,
+                            format!("{prefix}/cmd/{id}"),
+                            cdpr_net::Delivery::Latest,
+                        )
+                        .await?,
+                    );
                 }
                 cdpr_net::subscribe_with(&session, format!("{prefix}/state"), move |s| {
                     if let Some((seq, _)) = unstamp(&s.payload().to_bytes()) {
@@ -515,7 +537,12 @@ pub fn relay(net: cdpr_net::NetArgs, base: Option<u8>, bytes: usize, listener: b
                 .await?
             }
             Some(id) => {
-                let p = cdpr_net::publisher(&session, format!("{prefix}/applied/{id}")).await?;
+                let p = cdpr_net::publisher(
+                    &session,
+                    format!("{prefix}/applied/{id}"),
+                    cdpr_net::Delivery::Latest,
+                )
+                .await?;
                 cdpr_net::subscribe_with(&session, format!("{prefix}/cmd/{id}"), move |s| {
                     if let Some((seq, _)) = unstamp(&s.payload().to_bytes()) {
                         let _ = p.put(stamped(seq, cdpr_net::now_s(), bytes)).wait();
@@ -605,21 +632,23 @@ pub fn recorder_load(scenario: &Scenario, cdprs: usize, seconds: f64) -> Result<
         for k in 0..cdprs {
             let keys = Keys::new(&format!("{prefix}/cdpr-{k}"))?;
             messages.push((
-                cdpr_net::publisher(&session, keys.state()).await?,
+                cdpr_net::publisher(&session, keys.state(), cdpr_net::Delivery::Latest).await?,
                 state.clone(),
             ));
             for id in 1..=4u8 {
                 messages.push((
-                    cdpr_net::publisher(&session, keys.command(id)).await?,
+                    cdpr_net::publisher(&session, keys.command(id), cdpr_net::Delivery::Latest)
+                        .await?,
                     command.clone(),
                 ));
                 messages.push((
-                    cdpr_net::publisher(&session, keys.applied(id)).await?,
+                    cdpr_net::publisher(&session, keys.applied(id), cdpr_net::Delivery::Latest)
+                        .await?,
                     applied.clone(),
                 ));
             }
             messages.push((
-                cdpr_net::publisher(&session, keys.telemetry()).await?,
+                cdpr_net::publisher(&session, keys.telemetry(), cdpr_net::Delivery::Latest).await?,
                 telemetry.clone(),
             ));
         }

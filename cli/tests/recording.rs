@@ -129,7 +129,9 @@ fn publisher(
             };
             let session = net.open().await.unwrap();
             let keys = Keys::new(&prefix).unwrap();
-            let p = cdpr_net::publisher(&session, keys.state()).await.unwrap();
+            let p = cdpr_net::publisher(&session, keys.state(), cdpr_net::Delivery::Latest)
+                .await
+                .unwrap();
             let mut seq = 0u64;
             let period = Duration::from_secs_f64(1.0 / hz);
             while !stop.load(std::sync::atomic::Ordering::SeqCst) {

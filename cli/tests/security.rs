@@ -117,9 +117,13 @@ fn a_peer_without_a_certificate_of_the_lab_cannot_join() {
         tokio::time::sleep(Duration::from_secs(2)).await;
         for (what, s) in &sessions {
             assert_eq!(cdpr_net::linked_peers(s).await, 0, "{what} joined");
-            let p = cdpr_net::publisher(s, format!("{prefix}/base/1/cmd"))
-                .await
-                .unwrap();
+            let p = cdpr_net::publisher(
+                s,
+                format!("{prefix}/base/1/cmd"),
+                cdpr_net::Delivery::Latest,
+            )
+            .await
+            .unwrap();
             for k in 0..20 {
                 cdpr_net::put_now(&p, &command(k + 1)).unwrap();
             }
@@ -204,12 +208,20 @@ fn only_the_coordinator_commands_a_base_and_only_base_n_reports_for_it() {
                 1,
                 "a lab certificate joins"
             );
-            let p = cdpr_net::publisher(s, format!("{prefix}/base/1/cmd"))
-                .await
-                .unwrap();
-            let st = cdpr_net::publisher(s, format!("{prefix}/base/1/status"))
-                .await
-                .unwrap();
+            let p = cdpr_net::publisher(
+                s,
+                format!("{prefix}/base/1/cmd"),
+                cdpr_net::Delivery::Latest,
+            )
+            .await
+            .unwrap();
+            let st = cdpr_net::publisher(
+                s,
+                format!("{prefix}/base/1/status"),
+                cdpr_net::Delivery::Latest,
+            )
+            .await
+            .unwrap();
             tokio::time::sleep(Duration::from_millis(300)).await;
             for k in 0..50 {
                 cdpr_net::put_now(&p, &command(seq0 + k)).unwrap();
@@ -290,9 +302,13 @@ fn a_secure_run_equals_the_plain_one_with_rogue_peers_commanding_beside_it() {
                         );
                         for id in 1..=4 {
                             pubs.push(
-                                cdpr_net::publisher(&s, format!("{prefix}/base/{id}/cmd"))
-                                    .await
-                                    .unwrap(),
+                                cdpr_net::publisher(
+                                    &s,
+                                    format!("{prefix}/base/{id}/cmd"),
+                                    cdpr_net::Delivery::Latest,
+                                )
+                                .await
+                                .unwrap(),
                             );
                         }
                         sessions.push(s);

@@ -232,14 +232,15 @@ async fn run(cli: Cli) -> Result<()> {
     let keys = net.keys()?;
     let session = net.open().await?;
     let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
+    let delivery = cdpr_net::Delivery::for_clock(cli.clock);
     let mut cmd_pubs = Vec::new();
     for id in 1..=NUM_BASES as u8 {
-        cmd_pubs.push(cdpr_net::publisher(&session, keys.command(id)).await?);
+        cmd_pubs.push(cdpr_net::publisher(&session, keys.command(id), delivery).await?);
     }
     let node = Arc::new(Mutex::new(Node {
         coord: Coordinator::for_scenario_with(&scenario, avoidance).with_shield(cli.shield.is_on()),
         cmd_pubs,
-        telemetry_pub: cdpr_net::publisher(&session, keys.telemetry()).await?,
+        telemetry_pub: cdpr_net::publisher(&session, keys.telemetry(), delivery).await?,
         alive: BTreeSet::new(),
         seq: 0,
         lockstep,

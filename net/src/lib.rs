@@ -31,7 +31,7 @@ pub use error::{NetError, Result};
 pub use liveliness::{
     alive_now, announce, linked_peers, peer_event, watch_peers, watch_peers_with,
 };
-pub use publish::{publisher, put, put_now};
+pub use publish::{Delivery, publisher, put, put_now};
 pub use runtime::{
     ZENOH_RUNTIME_ONE_THREAD, block_on, close, init_log, lock, one_zenoh_thread, run_node,
 };
