@@ -88,11 +88,7 @@ fn lockstep_lab_run_equals_the_in_process_run(secure: bool) {
     assert_eq!(lab.mode, "distributed");
     assert_eq!(lab.periods, local.summary.periods);
     assert!(lab.reached_goal, "{lab:#?}");
-    if secure {
-        assert_eq!(lab.total_collisions(), 0, "{lab:#?}");
-    } else {
-        assert_eq!(lab.collisions, local.summary.collisions);
-    }
+    assert_eq!(lab.collisions, local.summary.collisions);
     assert_eq!(trace.len(), local_trace.len());
     let worst = trace
         .iter()
@@ -109,16 +105,13 @@ fn lockstep_lab_run_equals_the_in_process_run(secure: bool) {
     eprintln!(
         "lab topology (secure: {secure}), lockstep vs in-process: MP difference largest {worst:e} m, RMS {rms:e} m"
     );
-    if secure {
-        // Mutual TLS and the access control work end to end in the lab topology: the run is
-        // the in-process one's, no contact, goal reached. Not to the bit: under the full test
-        // suite a secure lockstep run has come out up to 1 mm (0.23 mm RMS) off, run to run
-        // different, where the plain run is exact every time: an open determinism problem
-        // (docs/FAULTS.md, "Open problems"). The figure is printed; held to 2 mm of RMS.
-        assert!(rms < 2e-3, "the secure lab run's MP differs by {rms} m RMS");
-    } else {
-        assert_eq!(worst, 0.0, "the lab run's MP differs by {worst} m");
-    }
+    // Mutual TLS and the access control change nothing in lockstep: the run is the in-process
+    // one's to the bit. (Before Zenoh's TLS link was patched, vendor/zenoh-link-tls, a secure
+    // run under the full test suite came out up to 1 mm off.)
+    assert_eq!(
+        worst, 0.0,
+        "the lab run's MP differs by {worst} m (secure: {secure})"
+    );
     no_lab_namespaces_left();
 }
 

@@ -361,12 +361,12 @@ fn a_secure_run_equals_the_plain_one_with_rogue_peers_commanding_beside_it() {
         max_applied_seq < 1 << 40,
         "an agent applied command {max_applied_seq}"
     );
-    // And the run is the plain run's (lockstep; a rogue command taken would have moved a base
-    // at 0.2 m/s, centimetres off). Within 0.1 mm of RMS, not to the bit: on a busy machine
-    // the secure lockstep run under the rogues' flood has come out up to 0.044 mm of RMS from
-    // the plain one, which stays the same run after run (cause not found yet).
-    assert!(
-        (secured.tracking_rms_m - plain.tracking_rms_m).abs() < 1e-4,
+    // And the run is the plain run's, to the bit (lockstep; a rogue command taken would have
+    // moved a base at 0.2 m/s, centimetres off). Before Zenoh's TLS link was patched
+    // (vendor/zenoh-link-tls) a busy machine left records unsent and the secure run came out
+    // up to 0.044 mm of RMS off.
+    assert_eq!(
+        secured.tracking_rms_m, plain.tracking_rms_m,
         "secure {secured:?}\nplain {plain:?}"
     );
     assert_eq!(secured.collisions, plain.collisions);
