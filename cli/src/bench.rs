@@ -135,15 +135,6 @@ pub struct NetworkBench {
     secure_runs_failed: Vec<String>,
 }
 
-/// A scratch directory, removed when dropped (also on an error).
-struct RemovedOnDrop(std::path::PathBuf);
-
-impl Drop for RemovedOnDrop {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// Runs the distributed loop in real time for `network_s`, `rounds` times, plain, recorded
 /// and secure; the lab topology plain and recorded; then the raw Zenoh references.
 pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Result<NetworkBench> {
@@ -175,10 +166,8 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
         reports.push(r.recorder.context("a recorder was asked for")?);
         anyhow::Ok(())
     };
-    let certs = RemovedOnDrop(
-        std::env::temp_dir().join(format!("cdpr-bench-certs-{}", std::process::id())),
-    );
-    crate::certs::write(&certs.0, &["127.0.0.1".parse()?])?;
+    let certs = crate::certs::Scratch::new()?;
+    crate::certs::write(certs.path(), &["127.0.0.1".parse()?])?;
     let mut secure_lat = LatencySamples::default();
     let mut secure_failures = Vec::new();
     let secure = |into: &mut LatencySamples| {
@@ -186,7 +175,7 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
             scenario_path,
             network_s,
             LatencyRun {
-                secure: Some(&certs.0),
+                secure: Some(certs.path()),
                 ..LatencyRun::default()
             },
         )?;

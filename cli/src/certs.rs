@@ -17,6 +17,34 @@ use rcgen::{
     KeyUsagePurpose, SanType,
 };
 
+/// A scratch directory for a run's own certificates (`--secure` without `--certs`, the bench's
+/// secure runs), removed when dropped, also on an error.
+pub struct Scratch(PathBuf);
+
+impl Scratch {
+    /// A fresh path under the temporary directory (not created: [`write`] makes it).
+    pub fn new() -> Result<Self> {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)?
+            .subsec_nanos();
+        Ok(Self(std::env::temp_dir().join(format!(
+            "cdpr-certs-{}-{nanos}",
+            std::process::id()
+        ))))
+    }
+
+    /// Where the certificates go.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 /// The files of `role` in a directory `cdpr certs` wrote.
 pub fn files(dir: &Path, role: &str) -> TlsFiles {
     let s = |p: PathBuf| p.to_string_lossy().into_owned();

@@ -590,8 +590,8 @@ fn run_chaos(
         cdpr_policy::SacPolicy::load(model)?;
     }
     launch::install_signal_handler();
-    let scratch = CertsScratch::new()?;
-    let certs = secure.dir(&scratch.0, false)?;
+    let scratch = cdpr::certs::Scratch::new()?;
+    let certs = secure.dir(scratch.path(), false)?;
     let run = chaos::run(
         &launch::Launch {
             scenario: scenario_path,
@@ -614,27 +614,6 @@ fn run_chaos(
     }
     println!("{json}");
     Ok(())
-}
-
-/// A run's own certificates (`--secure` without `--certs`), removed when the run ends.
-struct CertsScratch(PathBuf);
-
-impl CertsScratch {
-    fn new() -> Result<Self> {
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)?
-            .subsec_nanos();
-        Ok(Self(std::env::temp_dir().join(format!(
-            "cdpr-certs-{}-{nanos}",
-            std::process::id()
-        ))))
-    }
-}
-
-impl Drop for CertsScratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
 }
 
 /// A distributed run on localhost: six processes over Zenoh; the same summary and plot as an
@@ -667,8 +646,8 @@ fn run_distributed(
     }
     let controller = controller.name();
     launch::install_signal_handler();
-    let scratch = CertsScratch::new()?;
-    let certs = secure.dir(&scratch.0, lab)?;
+    let scratch = cdpr::certs::Scratch::new()?;
+    let certs = secure.dir(scratch.path(), lab)?;
     // The recorder joins before the processes start, so that it hears the run from its first
     // state (a lockstep run is under way within a second).
     let (mut fleet, recorder) = launch::Fleet::start_with(

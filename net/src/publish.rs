@@ -28,7 +28,12 @@ pub enum Delivery {
 impl Delivery {
     /// The delivery a process on `clock` needs: lossless in lockstep, latest in real time.
     pub fn for_clock(clock: Clock) -> Self {
-        if clock.is_lockstep() {
+        Self::for_lockstep(clock.is_lockstep())
+    }
+
+    /// [`Delivery::Lossless`] if `lockstep`, else [`Delivery::Latest`].
+    pub fn for_lockstep(lockstep: bool) -> Self {
+        if lockstep {
             Delivery::Lossless
         } else {
             Delivery::Latest

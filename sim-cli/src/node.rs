@@ -144,11 +144,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     let scenario = Scenario::from_file(&opts.scenario)?;
     let keys = opts.net.keys()?;
     let session = opts.net.open().await?;
-    let delivery = if opts.lockstep {
-        cdpr_net::Delivery::Lossless
-    } else {
-        cdpr_net::Delivery::Latest
-    };
+    let delivery = cdpr_net::Delivery::for_lockstep(opts.lockstep);
     let state_pub = cdpr_net::publisher(&session, keys.state(), delivery).await?;
     let applied_sub =
         cdpr_net::subscribe(&session, format!("{}/base/*/applied", keys.prefix())).await?;
