@@ -9,8 +9,13 @@
 //! moving while another has stopped: every agent applies the same rules to the same events and
 //! they all stop together.
 //!
-//! Lifecycle: `Idle` (no command yet, at rest) -> `Running` -> `Stopping` (decelerating at
-//! `stop_decel_mps2`) -> `Stopped` (at rest); from `Stopped` it resumes only once every peer is back,
+//! Every stop, its own or on a zero command, brakes to rest at the moment the formation's
+//! fastest base does (the speed each command carries; [`cdpr_proto::brake`]): each base
+//! decelerates in proportion to its speed, at most `stop_decel_mps2`, and the four come to rest
+//! together.
+//!
+//! Lifecycle: `Idle` (no command yet, at rest) -> `Running` -> `Stopping` (braking, as above) ->
+//! `Stopped` (at rest); from `Stopped` it resumes only once every peer is back,
 //! the state is fresh and a new, valid command arrives. Nothing is stored for a resume: a
 //! restarted or healed peer rejoins and the run goes on from where the bases stand; a
 //! coordinator whose token comes back starts a new command sequence.
@@ -21,6 +26,7 @@ pub mod node;
 
 use std::collections::BTreeSet;
 
+use cdpr_proto::brake::SharedBrake;
 use cdpr_proto::frames::clamp_norm;
 use cdpr_proto::keys::Role;
 use cdpr_proto::msg::{
@@ -157,6 +163,10 @@ pub struct AgentCore {
     required_peers: BTreeSet<Role>,
     alive_peers: BTreeSet<Role>,
     applied: DVec2,
+    /// The fastest base's speed, from the last command that said it, m/s.
+    formation_speed_mps: f64,
+    /// The stop in progress (towards a zero velocity), if any.
+    brake: SharedBrake,
     rejected: RejectCounts,
     stop_reason: Option<StopReason>,
     shutdown: bool,
@@ -181,6 +191,8 @@ impl AgentCore {
                 .collect(),
             alive_peers: BTreeSet::new(),
             applied: DVec2::ZERO,
+            formation_speed_mps: 0.0,
+            brake: SharedBrake::new(),
             rejected: RejectCounts::default(),
             stop_reason: None,
             shutdown: false,
@@ -275,6 +287,7 @@ impl AgentCore {
         }
         self.last_seq = c.seq;
         self.command = Some(c);
+        self.formation_speed_mps = c.formation_speed_mps;
         self.since_command_s = Some(0.0);
         // A command computed from a newer snapshot shows that the shared state is moving on; a
         // coordinator that keeps commanding from the same snapshot does not.
@@ -383,8 +396,14 @@ impl AgentCore {
             *s += dt_s;
         }
         let target = clamp_norm(target, self.config.v_max_mps);
-        let dv = clamp_norm(target - self.applied, accel * dt_s);
-        self.applied += dv;
+        self.applied = if target == DVec2::ZERO {
+            // A stop: to rest when the formation's fastest base gets there.
+            self.brake
+                .step(self.applied, self.formation_speed_mps, accel, dt_s)
+        } else {
+            self.brake.release();
+            self.applied + clamp_norm(target - self.applied, accel * dt_s)
+        };
         if self.mode == AgentMode::Stopping && self.applied == DVec2::ZERO {
             self.mode = AgentMode::Stopped;
         }

@@ -83,6 +83,11 @@ impl SimMotors {
     }
 }
 
+/// How long after a command's validity the agent wakes to stop on it, s: the wall clock and
+/// the timer's clock are two clocks, and at the deadline the command must be past its validity
+/// by both.
+const DEADLINE_MARGIN_S: f64 = 0.000_5;
+
 /// Lockstep: how long an agent waits for the command answering a state while every peer is
 /// alive (a coordinator that is alive but answers nothing for this long counts as hung).
 const LOCKSTEP_HUNG: Duration = Duration::from_secs(3);
@@ -180,6 +185,34 @@ impl Agent {
         self.seen_every_peer |= !self.core.peer_missing();
         if self.lockstep {
             self.answer_pending()
+        } else if !alive {
+            // A lost peer stops this base now, not on the next watchdog tick: every agent
+            // hears the loss at about the same moment, and they start braking together.
+            self.tick()
+        } else {
+            Ok(())
+        }
+    }
+
+    /// Real time: when the command followed runs out, by the monotonic clock (a little after
+    /// its `valid_until_s`, so that the wall clock has passed it too). The four commands of a
+    /// period share their validity, so four agents whose coordinator went silent stop at the
+    /// same moment, not each on its own tick.
+    fn deadline(&self) -> Option<tokio::time::Instant> {
+        if self.lockstep {
+            return None;
+        }
+        let c = self.core.command()?;
+        let left_s = (c.valid_until_s - cdpr_net::now_s()).max(0.0) + DEADLINE_MARGIN_S;
+        Some(tokio::time::Instant::now() + Duration::from_secs_f64(left_s.min(1.0)))
+    }
+
+    /// The deadline came: ticks if the command followed has indeed run out (a newer one may
+    /// have come since the deadline was taken).
+    fn on_deadline(&mut self) -> Result<()> {
+        let t = self.now();
+        if self.core.command().is_some_and(|c| t > c.valid_until_s) {
+            self.tick()
         } else {
             Ok(())
         }
@@ -213,8 +246,15 @@ impl Agent {
                 (lost && waited > Duration::from_millis(50)) || waited > LOCKSTEP_HUNG
             })
         } else {
-            // Only if no command made the agent tick for a period.
-            self.last_tick.elapsed().as_secs_f64() >= 0.9 * self.period_s
+            // Only if no command made the agent tick for a period; while braking, on every
+            // boundary of the wall clock's periods (a stop may have begun between two), so
+            // that the four agents' brakes step in the same instants.
+            let since = if self.core.mode() == AgentMode::Stopping {
+                0.25
+            } else {
+                0.9
+            };
+            self.last_tick.elapsed().as_secs_f64() >= since * self.period_s
         };
         if tick_now { self.tick() } else { Ok(()) }
     }
@@ -372,28 +412,43 @@ async fn run(cli: Cli) -> Result<()> {
     } else {
         None
     };
-    let alive_sub = cdpr_net::watch_peers(&session, &keys).await?;
+    // Peers' tokens on Zenoh's receiving thread, as the commands: a lost peer stops this base
+    // at once, not when the main loop next runs (on a shared machine the agents, at a lower
+    // priority, ran up to a period or two after the sim's drives had noticed the same loss).
+    let _alive_sub = {
+        let (agent, handle) = (agent.clone(), handle.clone());
+        cdpr_net::watch_peers_with(&session, &keys, move |role, alive| {
+            let mut a = lock(&agent);
+            let r = a.on_peer(role, alive);
+            handle("peer", r, &a);
+        })
+        .await?
+    };
     // The token says "ready": declared after every subscription, so that nobody acts on this
     // agent's presence before it hears its commands (declarations reach a peer in order).
     let _token = cdpr_net::announce(&session, &keys, Role::Base(id)).await?;
-    let mut ticker = tokio::time::interval(Duration::from_secs_f64(cli.period_s));
+    // The watchdog ticks on the wall clock's period boundaries, as every agent's does: four agents
+    // that lose their commands brake in the same instants (and a clock of the lab's, PTP or
+    // chrony, keeps them there), not each at the phase it happened to start with.
+    let period = Duration::from_secs_f64(cli.period_s);
+    let phase_s = cdpr_net::now_s().rem_euclid(cli.period_s);
+    let first = tokio::time::Instant::now() + Duration::from_secs_f64(cli.period_s - phase_s);
+    let mut ticker = tokio::time::interval_at(first, period);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     loop {
+        let deadline = lock(&agent).deadline();
         tokio::select! {
-            s = alive_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                if let Some((role, alive)) = cdpr_net::peer_event(&keys, &s) {
-                    let mut a = lock(&agent);
-                    let r = a.on_peer(role, alive);
-                    handle("peer", r, &a);
-                }
-            }
             _ = ticker.tick() => {
                 let mut a = lock(&agent);
                 let r = a.on_watchdog();
                 handle("watchdog", r, &a);
+            }
+            _ = sleep_until(deadline) => {
+                let mut a = lock(&agent);
+                let r = a.on_deadline();
+                handle("deadline", r, &a);
             }
             _ = sigint.recv() => { lock(&agent).core.shutdown(); }
             _ = sigterm.recv() => { lock(&agent).core.shutdown(); }
@@ -406,6 +461,14 @@ async fn run(cli: Cli) -> Result<()> {
     drop(_token);
     cdpr_net::close(session, "base agent").await;
     Ok(())
+}
+
+/// Sleeps until `at`; forever if `None`.
+async fn sleep_until(at: Option<tokio::time::Instant>) {
+    match at {
+        Some(at) => tokio::time::sleep_until(at).await,
+        None => std::future::pending().await,
+    }
 }
 
 fn warn(msg: &str) {

@@ -23,6 +23,7 @@ fn cmd(seq: u64, t: f64, v: DVec2) -> BaseCommand {
         v_mps: v,
         state_seq: seq,
         compute_us: 100.0,
+        formation_speed_mps: v.length(),
     }
 }
 
@@ -313,4 +314,85 @@ fn a_restarted_coordinator_starts_a_new_command_sequence() {
     a.on_command(cmd(1, t, v), t).unwrap();
     a.tick(t, DT);
     assert_eq!(a.mode(), AgentMode::Running);
+}
+
+/// Four agents at different speeds, commanded in the same periods, whose coordinator goes
+/// silent (or whose commands go to zero): each brakes in proportion to its speed, and all four
+/// come to rest in the same period, when the fastest does at the full deceleration.
+#[test]
+fn four_bases_at_different_speeds_come_to_rest_together() {
+    let speeds = [0.2, 0.12, 0.05, 0.0];
+    let dirs = [
+        DVec2::X,
+        DVec2::new(0.6, 0.8),
+        DVec2::NEG_Y,
+        DVec2::new(-1.0, 0.0),
+    ];
+    for zero_commands in [false, true] {
+        let mut agents: Vec<AgentCore> = (1..=4u8)
+            .map(|id| {
+                let mut a = AgentCore::new(id, AgentConfig::default(), Role::all());
+                for r in Role::all() {
+                    a.on_peer(r, true);
+                }
+                a
+            })
+            .collect();
+        let command = |id: usize, seq: u64, t: f64, v: DVec2| BaseCommand {
+            base_id: id as u8 + 1,
+            formation_speed_mps: 0.2,
+            valid_until_s: t + 0.03,
+            ..cmd(seq, t, v)
+        };
+        let mut t = 0.0;
+        for seq in 1..=40 {
+            for (i, a) in agents.iter_mut().enumerate() {
+                a.on_state();
+                a.on_command(command(i, seq, t, dirs[i] * speeds[i]), t)
+                    .unwrap();
+                a.tick(t, DT);
+            }
+            t += DT;
+        }
+        for (i, a) in agents.iter().enumerate() {
+            assert!((a.applied().length() - speeds[i]).abs() < 1e-12);
+        }
+        let lost_at = t;
+        let mut rest_at = [None; 4];
+        let mut seq = 41;
+        while rest_at.iter().any(Option::is_none) {
+            for (i, a) in agents.iter_mut().enumerate() {
+                let before = a.applied();
+                if zero_commands {
+                    a.on_state();
+                    a.on_command(command(i, seq, t, DVec2::ZERO), t).unwrap();
+                }
+                let v = a.tick(t, DT);
+                // Never harder than the full deceleration, always along its own direction.
+                assert!((before - v).length() <= 1.0 * DT + 1e-12);
+                assert!(v.perp_dot(dirs[i]).abs() < 1e-12);
+                if v == DVec2::ZERO && rest_at[i].is_none() {
+                    rest_at[i] = Some(t - lost_at);
+                }
+            }
+            seq += 1;
+            t += DT;
+            assert!(t - lost_at < 1.0, "never stopped");
+        }
+        let moving: Vec<f64> = rest_at[..3].iter().map(|r| r.unwrap()).collect();
+        // The zero command brakes from the first tick on; the last command runs out 10 ms after
+        // that tick, so the lapse brakes from the next. Braking from 0.2 m/s at 1 m/s^2 takes
+        // 200 ms: the last step (to rest) is the tenth.
+        let expect = if zero_commands { 0.18 } else { 0.20 };
+        for r in &moving {
+            assert!(
+                (r - moving[0]).abs() < 1e-9,
+                "{zero_commands}: rest at {rest_at:?}"
+            );
+            assert!(
+                (r - expect).abs() < 1e-9,
+                "{zero_commands}: rest at {rest_at:?}"
+            );
+        }
+    }
 }

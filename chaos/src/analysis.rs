@@ -125,12 +125,13 @@ pub struct FaultReport {
     pub rest_after_ms: [Option<f64>; NUM_BASES],
     /// When the last base came to rest, ms (`null` unless all four stopped).
     pub all_at_rest_after_ms: Option<f64>,
-    /// Spread of the four rest times, ms. It holds the bases' different speeds too: braking
-    /// takes `v / decel`.
+    /// Spread of the four rest times, ms: the agents brake the four bases to rest at one
+    /// moment, whatever their speeds (`cdpr_proto::brake`), so this is how far apart they
+    /// noticed the fault, plus the sim's period.
     pub rest_spread_ms: Option<f64>,
     /// For each base, when it began the braking that brought it to rest, ms after the fault
-    /// began: the last sample before its speed fell period after period at about the stop's
-    /// deceleration.
+    /// began: the last sample before its speed fell period after period at about its
+    /// braking's slope (each base brakes in proportion to its speed).
     pub stop_after_ms: [Option<f64>; NUM_BASES],
     /// Spread of the four [`FaultReport::stop_after_ms`]: how far apart the bases stopped
     /// following, whatever their speeds, ms.
@@ -214,16 +215,22 @@ fn rest_time(s: &[(f64, f64)], window_end: f64, min_rest_s: f64) -> Option<f64> 
 }
 
 /// When the braking that ended at rest time `rest` began: going back from the rest, the last
-/// sample before the run of samples each slower than the one before by at least half of what
-/// braking at `decel` takes off between them (or, for the last step, down to rest from a speed
-/// that braking takes off within the step).
+/// sample before the run of samples each slower than the one before by at least a quarter of
+/// the braking's own slope. The agents brake every base in proportion to its speed
+/// (`cdpr_proto::brake`), so the slope is the base's own: the speed just before the rest over
+/// that last step (an over-estimate by up to 2x when the last step ends early, hence the
+/// quarter), at most `decel`. Slower changes (following a command down) are not braking.
 fn brake_onset(s: &[(f64, f64)], rest: f64, decel: f64) -> Option<f64> {
-    let mut k = s.iter().position(|(t, _)| *t >= rest)?;
+    let k = s.iter().position(|(t, _)| *t >= rest)?;
+    if k == 0 {
+        return Some(s[0].0);
+    }
+    let ((t0, v0), (t1, _)) = (s[k - 1], s[k]);
+    let slope = (v0 / (t1 - t0).max(1e-6)).min(decel);
+    let mut k = k - 1;
     while k > 0 {
         let ((t0, v0), (t1, v1)) = (s[k - 1], s[k]);
-        let braking = v0 > v1 && v0 - v1 >= 0.5 * decel * (t1 - t0);
-        let last_step = v1 < REST_MPS && v0 > v1 && v0 <= decel * (t1 - t0) * 1.5;
-        if braking || last_step {
+        if v0 > v1 && v0 - v1 >= 0.25 * slope * (t1 - t0) {
             k -= 1;
         } else {
             break;
@@ -526,6 +533,43 @@ mod tests {
         assert!((r.all_at_rest_after_ms.unwrap() - 200.0).abs() < 1e-6);
         assert_eq!(r.rest_spread_ms, Some(0.0));
         assert_eq!(r.max_stretch_mm, None);
+    }
+
+    /// Bases at four speeds braked to one rest moment, each in proportion to its speed (as the
+    /// agents brake them): the slow ones' gentle braking is found as braking, and the four start
+    /// and end it together.
+    #[test]
+    fn proportional_braking_of_bases_at_different_speeds_reads_as_one_stop() {
+        let speeds = [0.1, 0.05, 0.02, 0.004];
+        let ev: Vec<SimEvent> = (0..300)
+            .map(|k| {
+                let t = k as f64 * 0.02;
+                let v = std::array::from_fn(|i| {
+                    let share = (1.0 - ((t - 2.1) / 0.1).max(0.0)).max(0.0);
+                    [speeds[i] * share, 0.0]
+                });
+                SimEvent {
+                    wall_s: t,
+                    t_s: t,
+                    v,
+                    mp: [0.0, 0.0, 0.5],
+                    stretch_m: 1e-5,
+                    contact: false,
+                }
+            })
+            .collect();
+        let c = CarriedOut {
+            fault: freeze_base_2(),
+            start_wall_s: 2.0,
+            heal_wall_s: Some(4.0),
+        };
+        let r = &analyse(&[c], &ev, &[], &[], 6.0, BOUND)[0];
+        for (rest, stop) in r.rest_after_ms.iter().zip(&r.stop_after_ms) {
+            assert!((rest.unwrap() - 200.0).abs() < 1e-6, "{r:?}");
+            assert!((stop.unwrap() - 100.0).abs() < 1e-6, "{r:?}");
+        }
+        assert!(r.rest_spread_ms.unwrap() < 1e-6);
+        assert!(r.stop_spread_ms.unwrap() < 1e-6);
     }
 
     fn freeze_base_2() -> Fault {

@@ -103,8 +103,13 @@ pub struct NetworkBench {
     zenoh_fanout_paced_with_listener_us: Percentiles,
     /// Whether Zenoh's low-latency transport was on (`CDPR_LOW_LATENCY`).
     low_latency_transport: bool,
-    /// `e2e_latency_us` of a second run of the same length with a recorder joined to every
-    /// process, writing an MCAP file (`docs/RECORDING.md`).
+    /// `e2e_latency_us` of runs of the same length recorded by every process's flight log,
+    /// merged into an MCAP file after the run: what `--record` does (`docs/RECORDING.md`).
+    e2e_latency_with_flight_log_us: Percentiles,
+    /// What the merged flight logs held: messages, the file's size.
+    recording_flight_log: serde_json::Value,
+    /// `e2e_latency_us` of runs of the same length with a recorder joined to every process
+    /// over the network, writing an MCAP file.
     e2e_latency_with_recording_us: Percentiles,
     /// Samples that recorder received and wrote, its largest backlog and the file's size.
     recording: serde_json::Value,
@@ -152,7 +157,8 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
     let mut lat = LatencySamples::default();
     let mut rec = LatencySamples::default();
     let mut rec_router = LatencySamples::default();
-    let (mut report, mut report_router) = (Vec::new(), Vec::new());
+    let mut rec_flight = LatencySamples::default();
+    let (mut report, mut report_router, mut report_flight) = (Vec::new(), Vec::new(), Vec::new());
     let recorded = |via: RecordVia, samples: &mut LatencySamples, reports: &mut Vec<_>| {
         let r = distributed_latency(
             scenario_path,
@@ -185,6 +191,10 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
     for round in 1..=rounds {
         eprintln!("bench: round {round} of {rounds}: the loop alone");
         lat.extend(distributed_latency(scenario_path, network_s, LatencyRun::default())?.samples);
+        eprintln!(
+            "bench: round {round} of {rounds}: the same recorded by every process's flight log (--record)"
+        );
+        recorded(RecordVia::FlightLog, &mut rec_flight, &mut report_flight)?;
         eprintln!(
             "bench: round {round} of {rounds}: the same with a recorder joined to every process"
         );
@@ -283,6 +293,8 @@ pub fn network_bench(scenario_path: &Path, network_s: f64, rounds: usize) -> Res
         zenoh_fanout_paced_us: percentiles(fanout),
         zenoh_fanout_paced_with_listener_us: percentiles(fanout_listened),
         low_latency_transport: cdpr_net::NetConfig::default().with_env()?.low_latency,
+        e2e_latency_with_flight_log_us: percentiles(rec_flight.e2e_us),
+        recording_flight_log: recording(&report_flight),
         e2e_latency_with_recording_us: percentiles(rec.e2e_us),
         recording: recording(&report),
         e2e_latency_with_recording_via_router_us: percentiles(rec_router.e2e_us),

@@ -138,6 +138,9 @@ pub struct Launch<'a> {
     /// A recorder joins the run: the sim starts it once the recorder hears every process
     /// (`--wait-for-recorder`), so that the recording holds it from its first state.
     pub recorded: bool,
+    /// Every process keeps a flight log in this directory (`cdpr_net::flight`), merged into
+    /// the run's recording after it (`crate::rec::FlightRecording`).
+    pub flight_log: Option<&'a Path>,
 }
 
 impl<'a> Launch<'a> {
@@ -155,6 +158,7 @@ impl<'a> Launch<'a> {
             secure: None,
             topology: Topology::Mesh,
             recorded: false,
+            flight_log: None,
         }
     }
 }
@@ -325,6 +329,9 @@ pub fn process_command(
         for (var, value) in crate::certs::env(certs, PROCESS_NAMES[k]) {
             c.env(var, value);
         }
+    }
+    if let Some(d) = opts.flight_log {
+        c.env(cdpr_net::flight::ENV, d);
     }
     Ok((c, nice))
 }

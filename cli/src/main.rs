@@ -603,6 +603,7 @@ fn run_chaos(
             secure: certs.as_deref(),
             topology: launch::Topology::Mesh,
             recorded: record.is_some(),
+            flight_log: None,
         },
         &plan,
         record,
@@ -634,10 +635,10 @@ fn run_distributed(
 ) -> Result<()> {
     let scenario = Scenario::from_file(scenario_path)?;
     let lab = topology == launch::Topology::Lab;
-    if lab && (recording.record.is_some() || recording.view.is_some()) {
+    if lab && recording.view.is_some() {
         bail!(
-            "--record and --view join the mesh from this process; in the lab topology run \
-             `cdpr record --client` inside the lab namespace (the launcher prints its name)"
+            "--view joins the mesh from this process; in the lab topology run `cdpr record \
+             --client --view` inside the lab namespace (the launcher prints its name)"
         );
     }
     if controller == ControllerArg::Sac {
@@ -648,9 +649,27 @@ fn run_distributed(
     launch::install_signal_handler();
     let scratch = cdpr::certs::Scratch::new()?;
     let certs = secure.dir(scratch.path(), lab)?;
-    // The recorder joins before the processes start, so that it hears the run from its first
-    // state (a lockstep run is under way within a second).
-    let (mut fleet, recorder) = launch::Fleet::start_with(
+    // The recording: every process's flight log, merged after the run (nothing joins the
+    // network for it).
+    let run_info = |prefix: &str| {
+        rec::launched_run(
+            prefix,
+            "distributed",
+            controller,
+            model,
+            shield.is_on(),
+            clock.as_str(),
+            scenario_path,
+        )
+    };
+    let flight = recording
+        .record
+        .as_deref()
+        .map(rec::FlightRecording::new)
+        .transpose()?;
+    // The live view's recorder joins before the processes start, so that it shows the run from
+    // its first state (a lockstep run is under way within a second).
+    let (mut fleet, viewer) = launch::Fleet::start_with(
         &launch::Launch {
             scenario: scenario_path,
             clock,
@@ -660,26 +679,18 @@ fn run_distributed(
             shield,
             secure: certs.as_deref(),
             topology,
-            recorded: recording.record.is_some(),
+            recorded: recording.view.is_some(),
+            flight_log: flight.as_ref().map(|f| f.dir()),
         },
         |prefix, endpoints| {
-            if recording.record.is_none() && recording.view.is_none() {
+            if recording.view.is_none() {
                 return Ok(None);
             }
-            let info = rec::launched_run(
-                prefix,
-                "distributed",
-                controller,
-                model,
-                shield.is_on(),
-                clock.as_str(),
-                scenario_path,
-            )?;
             Ok(Some(rec::ZenohRecorder::start(rec::RecorderOptions {
                 connect: endpoints.to_vec(),
                 client: false,
-                info,
-                out: recording.record.clone(),
+                info: run_info(prefix)?,
+                out: None,
                 view: rec::start_view(recording.view)?,
                 tls: certs.as_deref().map(|d| cdpr::certs::files(d, "observer")),
             })?))
@@ -716,8 +727,11 @@ fn run_distributed(
             Ok(t) => serde_json::from_str(&t)?,
             Err(_) => Vec::new(),
         };
-    if let Some(r) = recorder {
-        let report = r.stop(Some(json.clone()))?;
+    if let Some(v) = viewer {
+        v.stop(None)?;
+    }
+    if let Some(f) = flight {
+        let report = f.finish(&run_info(&fleet.prefix)?, Some(&json))?;
         rec::report(&report.stats, Some(report.received));
     }
     if let Some(p) = trace_path {

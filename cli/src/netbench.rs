@@ -52,6 +52,9 @@ pub struct LatencyRun<'a> {
 /// How a recorder joins a latency run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RecordVia {
+    /// Each process's flight log, merged after the run ([`crate::rec::FlightRecording`]):
+    /// what `cdpr run --distributed --record` does.
+    FlightLog,
     /// A peer linked to every process.
     EveryProcess,
     /// A client of the monitor router.
@@ -73,12 +76,26 @@ pub struct Latency {
 pub fn distributed_latency(scenario: &Path, seconds: f64, with: LatencyRun) -> Result<Latency> {
     let dir = std::env::temp_dir().join(format!("cdpr-bench-{}", std::process::id()));
     let (short, value) = crate::launch::cut_scenario(scenario, seconds, &dir, "bench.toml")?;
+    let flight = match with.record {
+        Some(RecordVia::FlightLog) => {
+            Some(crate::rec::FlightRecording::new(&dir.join("bench.mcap"))?)
+        }
+        _ => None,
+    };
+    let networked = with.record.filter(|v| *v != RecordVia::FlightLog);
     let mut fleet = Fleet::start(&Launch {
         secure: with.secure,
         topology: with.topology,
-        recorded: with.record.is_some(),
+        recorded: networked.is_some(),
+        flight_log: flight.as_ref().map(|f| f.dir()),
         ..Launch::realtime(&short, "apf")
     })?;
+    let info = cdpr_record::RunInfo {
+        prefix: fleet.prefix.clone(),
+        mode: "distributed".into(),
+        scenario_toml: Some(toml::to_string(&value)?),
+        ..Default::default()
+    };
     let monitor_endpoint = fleet
         .monitor_endpoint
         .clone()
@@ -87,7 +104,7 @@ pub fn distributed_latency(scenario: &Path, seconds: f64, with: LatencyRun) -> R
     // `cdpr record` process there, its client, as a lab would run it.
     let mut lab_recorder = None;
     if let Some(lab) = &fleet.lab {
-        match with.record {
+        match networked {
             Some(RecordVia::Router) => {
                 let mut c = Command::new(sibling("cdpr")?);
                 c.args(["record", "--client", "--connect", &monitor_endpoint])
@@ -99,26 +116,19 @@ pub fn distributed_latency(scenario: &Path, seconds: f64, with: LatencyRun) -> R
                 lab.in_lab(&mut c);
                 lab_recorder = Some(KilledOnDrop(Some(c.spawn().context("cdpr record")?)));
             }
-            Some(RecordVia::EveryProcess) => {
-                bail!("in the lab topology a recorder is a client of the router")
-            }
+            Some(_) => bail!("in the lab topology a recorder is a client of the router"),
             None => {}
         }
     }
-    let recorder = match with.record.filter(|_| fleet.lab.is_none()) {
+    let recorder = match networked.filter(|_| fleet.lab.is_none()) {
         Some(via) => Some(crate::rec::ZenohRecorder::start(
             crate::rec::RecorderOptions {
                 connect: match via {
-                    RecordVia::EveryProcess => fleet.endpoints.clone(),
                     RecordVia::Router => vec![monitor_endpoint.clone()],
+                    _ => fleet.endpoints.clone(),
                 },
                 client: via == RecordVia::Router,
-                info: cdpr_record::RunInfo {
-                    prefix: fleet.prefix.clone(),
-                    mode: "distributed".into(),
-                    scenario_toml: Some(toml::to_string(&value)?),
-                    ..Default::default()
-                },
+                info: info.clone(),
                 out: Some(dir.join("bench.mcap")),
                 view: None,
                 tls: with.secure.map(|d| crate::certs::files(d, "observer")),
@@ -144,7 +154,10 @@ pub fn distributed_latency(scenario: &Path, seconds: f64, with: LatencyRun) -> R
             let json = text.rfind("\n{\n").map_or(&text[..], |i| &text[i + 1..]);
             Some(serde_json::from_str(json).context("the lab's recorder printed no report")?)
         }
-        None => recorder.map(|r| r.stop(None)).transpose()?,
+        None => match flight {
+            Some(f) => Some(f.finish(&info, None)?),
+            None => recorder.map(|r| r.stop(None)).transpose()?,
+        },
     };
     let monitored = monitor.map(Monitor::stop).transpose()?;
     if !status.success() {
@@ -377,6 +390,7 @@ pub fn wire_messages(scenario: &Scenario) -> Result<[Vec<u8>; 3]> {
         v_mps: v,
         state_seq: 123_456,
         compute_us: 205.123,
+        formation_speed_mps: 0.071_234_567_8,
     };
     let applied = AppliedVelocity {
         schema: SCHEMA_VERSION,

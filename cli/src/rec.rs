@@ -316,6 +316,114 @@ impl ZenohRecorder {
     }
 }
 
+/// A distributed run recorded by its own processes: each keeps a flight log of what it sends
+/// and receives ([`cdpr_net::flight`], armed by [`crate::launch::Launch::flight_log`]), and
+/// [`FlightRecording::finish`] merges the logs into one MCAP file after the run. Nothing joins
+/// the network, so recording adds no subscriber, no copy on the wire and no process to wake
+/// each period (the cost a [`ZenohRecorder`] has: docs/RECORDING.md).
+pub struct FlightRecording {
+    dir: PathBuf,
+    out: PathBuf,
+}
+
+impl FlightRecording {
+    /// A recording into `out`, its processes' logs in a fresh directory.
+    pub fn new(out: &Path) -> Result<Self> {
+        let dir =
+            std::env::temp_dir().join(format!("cdpr-flight-{}-{}", std::process::id(), now_ns()));
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        Ok(Self {
+            dir,
+            out: out.to_path_buf(),
+        })
+    }
+
+    /// Where the processes write their logs.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Merges the logs of `info`'s run into the MCAP file (with the run's summary if given)
+    /// and removes them.
+    pub fn finish(self, info: &RunInfo, summary_json: Option<&str>) -> Result<RecorderReport> {
+        let r = merge_flight_logs(&self.dir, info, &self.out, summary_json);
+        let _ = std::fs::remove_dir_all(&self.dir);
+        r
+    }
+}
+
+/// Merges the flight logs in `dir` into the MCAP file `out`: each message once, as its sender
+/// logged it (its key, payload and publish time), received at the earliest time any process
+/// logged it arriving (the publish time if none did); a message that came from outside the run
+/// (a perception client, a rogue peer) as its receivers logged it. In the order received.
+pub fn merge_flight_logs(
+    dir: &Path,
+    info: &RunInfo,
+    out: &Path,
+    summary_json: Option<&str>,
+) -> Result<RecorderReport> {
+    use std::hash::{Hash, Hasher};
+    let digest = |key: &str, payload: &[u8]| {
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        key.hash(&mut h);
+        payload.hash(&mut h);
+        h.finish()
+    };
+    let mut published = Vec::new();
+    // (key, payload) digest -> earliest arrival, the payload, whether a sender logged it.
+    let mut arrivals: HashMap<u64, (u64, String, Vec<u8>, bool)> = HashMap::new();
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "flight"))
+        .collect();
+    files.sort();
+    for f in &files {
+        for e in cdpr_net::flight::read(f)? {
+            match e.direction {
+                cdpr_net::flight::Direction::Published => published.push(e),
+                cdpr_net::flight::Direction::Received if !e.payload.is_empty() => {
+                    let d = digest(&e.key, &e.payload);
+                    let slot = arrivals
+                        .entry(d)
+                        .or_insert((e.time_ns, e.key, e.payload, false));
+                    slot.0 = slot.0.min(e.time_ns);
+                }
+                cdpr_net::flight::Direction::Received => {}
+            }
+        }
+    }
+    // (receive ns, publish ns, key, payload)
+    let mut messages: Vec<(u64, u64, String, Vec<u8>)> = Vec::with_capacity(published.len());
+    for e in published {
+        let received = match arrivals.get_mut(&digest(&e.key, &e.payload)) {
+            Some(a) => {
+                a.3 = true;
+                a.0.max(e.time_ns)
+            }
+            None => e.time_ns,
+        };
+        messages.push((received, e.time_ns, e.key, e.payload));
+    }
+    for (_, (at, key, payload, sent_by_run)) in arrivals {
+        if !sent_by_run {
+            messages.push((at, at, key, payload));
+        }
+    }
+    messages.sort_by(|a, b| (a.0, a.1, &a.2).cmp(&(b.0, b.1, &b.2)));
+    let mut rec = Recording::new(info, Some(out), None)?;
+    for (received, sent, key, payload) in &messages {
+        rec.message(key, payload, *sent, *received)?;
+    }
+    let stats = rec.finish(summary_json)?;
+    Ok(RecorderReport {
+        stats,
+        received: messages.len() as u64,
+        max_backlog: 0,
+    })
+}
+
 /// How a replay's commands compare with the recorded ones.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ReplayReport {
@@ -494,4 +602,84 @@ pub fn open(path: &Path, scenario: Option<&Path>) -> Result<(RecordedRun, Scenar
         .with_context(|| format!("cannot read the recording {}", path.display()))?;
     let scenario = recording_scenario(&run, scenario)?;
     Ok((run, scenario))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cdpr_net::flight::{Direction, Entry, encode_log};
+
+    fn entry(direction: Direction, time_ns: u64, key: &str, payload: &str) -> Entry {
+        Entry {
+            direction,
+            time_ns,
+            key: key.into(),
+            payload: payload.as_bytes().to_vec(),
+        }
+    }
+
+    /// Three processes' logs: a state published by the sim and received by two processes (the
+    /// earlier arrival is its receive time), a command nobody of the run logged receiving, an
+    /// obstacle from outside the run, and a log torn by a kill. Each message once, in the order
+    /// received.
+    #[test]
+    fn flight_logs_merge_into_one_recording_each_message_once() {
+        let d = std::env::temp_dir().join(format!("cdpr-flight-merge-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let p = "cdpr/t";
+        let state = r#"{"seq":1}"#;
+        let sim = [
+            entry(Direction::Published, 100, "cdpr/t/state", state),
+            entry(Direction::Received, 400, "cdpr/t/obstacle/7", "{\"id\":7}"),
+        ];
+        let coord = [
+            entry(Direction::Received, 130, "cdpr/t/state", state),
+            entry(
+                Direction::Published,
+                150,
+                "cdpr/t/base/1/cmd",
+                "{\"seq\":1}",
+            ),
+        ];
+        let agent = [
+            entry(Direction::Received, 120, "cdpr/t/state", state),
+            entry(
+                Direction::Published,
+                300,
+                "cdpr/t/base/1/status",
+                "{\"seq\":9}",
+            ),
+        ];
+        std::fs::write(d.join("sim-1.flight"), encode_log(&sim)).unwrap();
+        std::fs::write(d.join("coordinator-2.flight"), encode_log(&coord)).unwrap();
+        let mut torn = encode_log(&agent);
+        torn.truncate(torn.len() - 3);
+        std::fs::write(d.join("agent-3.flight"), torn).unwrap();
+        std::fs::write(d.join("notes.txt"), "not a log").unwrap();
+        let out = d.join("run.mcap");
+        let info = RunInfo {
+            prefix: p.into(),
+            mode: "distributed".into(),
+            ..Default::default()
+        };
+        let report = merge_flight_logs(&d, &info, &out, Some("{}")).unwrap();
+        assert_eq!(report.received, 3);
+        let run = RecordedRun::open(&out).unwrap();
+        assert!(run.complete);
+        let raw: Vec<(&str, u64, u64)> = run
+            .messages
+            .iter()
+            .filter(|m| m.topic.starts_with(p))
+            .map(|m| (m.topic.as_str(), m.publish_time_ns, m.log_time_ns))
+            .collect();
+        assert_eq!(
+            raw,
+            [
+                ("cdpr/t/state", 100, 120),
+                ("cdpr/t/base/1/cmd", 150, 150),
+                ("cdpr/t/obstacle/7", 400, 400),
+            ]
+        );
+        let _ = std::fs::remove_dir_all(&d);
+    }
 }

@@ -84,9 +84,9 @@ fn ms(f: &Value, field: &str) -> f64 {
 /// (README), not asserted.
 fn stopped_together(f: &Value, spread_ms: f64) {
     let (rest, bound) = (ms(f, "all_at_rest_after_ms"), ms(f, "rest_bound_ms"));
-    let spread = ms(f, "stop_spread_ms");
+    let spread = ms(f, "rest_spread_ms");
     eprintln!(
-        "{}: every base at rest after {rest:.0} ms (bound {bound:.0}), braking starts {spread:.0} ms apart (aimed at: {spread_ms:.0}){}",
+        "{}: every base at rest after {rest:.0} ms (bound {bound:.0}), the rest times {spread:.0} ms apart (aimed at: {spread_ms:.0}){}",
         f["label"],
         if rest > bound || spread > spread_ms {
             " -- over: a busy machine, or a regression to look at"
@@ -100,7 +100,7 @@ fn stopped_together(f: &Value, spread_ms: f64) {
     assert_eq!(f["contacts_during"], 0, "{f}");
 }
 
-/// The bases' braking starts after a lost process: within a period or two of each other when
+/// The bases' rest times after a lost process: within a period or two of each other when
 /// measured (`scripts/chaos-trials`, README), held here to twice the 50 ms aimed at, since a
 /// test runs on a machine that is busy with other tests; the cables' stretch, the physical
 /// consequence, is held to its own bound.

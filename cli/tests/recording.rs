@@ -89,8 +89,11 @@ fn a_distributed_lockstep_recording_replays_to_the_bit() {
         .arg(&file));
     let run = RecordedRun::open(&file).unwrap();
     assert_eq!(run.info.mode, "distributed");
-    // Every process's messages are there: the sim's states, the coordinator's commands and
-    // telemetry, the agents' applied velocities and status.
+    assert!(run.complete);
+    // Every process's messages are there, each once (the processes' flight logs, merged): the
+    // sim's states (one per period of the 70 s), the coordinator's commands and telemetry,
+    // the agents' applied velocities and status.
+    assert_eq!(run.states().unwrap().len(), 3500);
     let counts = run.counts();
     let prefix = &run.info.prefix;
     for key in [

@@ -63,6 +63,7 @@ fn command(seq: u64) -> BaseCommand {
         v_mps: DVec2::new(0.2, 0.0),
         state_seq: seq,
         compute_us: 1.0,
+        formation_speed_mps: 0.0,
     }
 }
 

@@ -12,6 +12,7 @@ use cdpr_sim::run::{Control, Progress, Recorder, ShieldReport, Summary, run_scen
 
 use cdpr_base_agent::{AgentConfig, AgentCore};
 use cdpr_proto::NUM_BASES;
+use cdpr_proto::brake::formation_speed_mps;
 use cdpr_proto::keys::Role;
 use cdpr_proto::msg::{BaseCommand, BaseStatus, SCHEMA_VERSION, StateSnapshot};
 
@@ -137,6 +138,7 @@ pub fn run_observed(
             seq += 1;
             let t = measured.t_s;
             let mut sent = [None; NUM_BASES];
+            let formation_speed_mps = formation_speed_mps(&out.commands);
             let commands = std::array::from_fn(|i| {
                 let a = &mut agents[i];
                 a.on_state();
@@ -149,6 +151,7 @@ pub fn run_observed(
                     v_mps: out.commands[i],
                     state_seq: measured.seq,
                     compute_us: out.cycle_us,
+                    formation_speed_mps,
                 };
                 // The coordinator's commands are always valid; a refusal would be a bug, and
                 // the agent then holds its last command (or stops), as it would on the robot.

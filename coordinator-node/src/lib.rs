@@ -20,6 +20,7 @@ use cdpr_coordinator::watch::{BaseWatch, DEFAULT_SILENCE_S};
 use cdpr_net::NetConfig;
 use cdpr_policy::SacController;
 use cdpr_proto::NUM_BASES;
+use cdpr_proto::brake::formation_speed_mps;
 use cdpr_proto::keys::Role;
 use cdpr_proto::msg::{BaseCommand, BaseStatus, Message, SCHEMA_VERSION, StateSnapshot, Telemetry};
 use cdpr_proto::scenario::Scenario;
@@ -76,6 +77,10 @@ struct Node {
     watch: BaseWatch,
     /// The watch's clock: time since the node started.
     started: Instant,
+    /// The fastest base's speed in the last commands that moved the formation, m/s: what the
+    /// commands say while the formation is held, so that every agent brakes to rest at the
+    /// moment the fastest base does (`cdpr_proto::brake`).
+    formation_speed_mps: f64,
 }
 
 impl Node {
@@ -151,7 +156,9 @@ impl Node {
         } else {
             cdpr_net::now_s()
         };
-        let (commands, telemetry) = if let Some(reason) = self.hold_reason() {
+        let hold = self.hold_reason();
+        let held = hold.is_some();
+        let (commands, telemetry) = if let Some(reason) = hold {
             self.coord.held();
             let why = format!("holding still: {reason}");
             (
@@ -177,6 +184,9 @@ impl Node {
             (out.commands, out.telemetry(&snap))
         };
         self.seq += 1;
+        if !held {
+            self.formation_speed_mps = formation_speed_mps(&commands);
+        }
         for (i, p) in self.cmd_pubs.iter().enumerate() {
             let c = BaseCommand {
                 schema: SCHEMA_VERSION,
@@ -187,6 +197,7 @@ impl Node {
                 v_mps: commands[i],
                 state_seq: snap.seq,
                 compute_us: telemetry.cycle_us,
+                formation_speed_mps: self.formation_speed_mps,
             };
             cdpr_net::put_now(p, &c)?;
         }
@@ -251,6 +262,7 @@ async fn run(cli: Cli) -> Result<()> {
         waiting: None,
         watch: BaseWatch::new(DEFAULT_SILENCE_S, 0.0),
         started: Instant::now(),
+        formation_speed_mps: 0.0,
     }));
     let _state_sub = {
         let node = node.clone();

@@ -49,6 +49,14 @@ pub enum NetError {
     /// The tokio runtime could not start.
     #[error("cannot start the tokio runtime: {0}")]
     Runtime(#[source] std::io::Error),
+    /// A flight log could not be created, written or read (`crate::flight`).
+    #[error("flight log {path}: {reason}")]
+    FlightLog {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        reason: String,
+    },
 }
 
 impl NetError {

@@ -11,6 +11,7 @@
 //! - [`args`]: the network flags of every node; [`runtime`]: tokio, Zenoh's threads, logging.
 //! - [`security`]: mutual TLS and access control by certificate name (`--secure`).
 //! - [`fault`]: message loss and clock skew a chaos run arms inside a process.
+//! - [`flight`]: the flight recorder of a process, what it sent and received (`--record`).
 //! - [`error`]: the errors ([`NetError`]).
 
 pub mod args;
@@ -18,6 +19,7 @@ pub mod clock;
 pub mod config;
 pub mod error;
 pub mod fault;
+pub mod flight;
 pub mod liveliness;
 pub mod publish;
 pub mod runtime;
@@ -35,4 +37,4 @@ pub use publish::{Delivery, publisher, put, put_now};
 pub use runtime::{
     ZENOH_RUNTIME_ONE_THREAD, block_on, close, init_log, lock, one_zenoh_thread, run_node,
 };
-pub use subscribe::{Subscriber, decode, subscribe, subscribe_with};
+pub use subscribe::{Subscriber, decode, log_received, subscribe, subscribe_with};

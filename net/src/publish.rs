@@ -82,7 +82,11 @@ pub fn put_now<M: Message>(p: &Publisher<'_>, msg: &M) -> Result<()> {
     if crate::fault::drops(p.key_expr().as_str()) {
         return Ok(());
     }
-    p.put(msg.to_json())
+    let bytes = msg.to_json();
+    if crate::flight::armed() {
+        crate::flight::published(p.key_expr().as_str(), &bytes);
+    }
+    p.put(bytes)
         .wait()
         .map_err(NetError::zenoh(format!("put on {}", p.key_expr())))
 }

@@ -49,7 +49,10 @@ where
     Fut: std::future::Future,
 {
     crate::fault::install()?;
-    block_on(main(C::parse_from(args)))
+    crate::flight::install()?;
+    let out = block_on(main(C::parse_from(args)));
+    crate::flight::finish();
+    out
 }
 
 /// How long a node waits for its session to close at exit, s.

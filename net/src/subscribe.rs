@@ -22,11 +22,27 @@ pub async fn subscribe_with<F>(
 where
     F: Fn(Sample) + Send + Sync + 'static,
 {
+    // Every sample in the process's flight log, where one is armed (crate::flight).
+    let logged = move |s: Sample| {
+        if crate::flight::armed() {
+            log_received(&s);
+        }
+        callback(s)
+    };
     session
         .declare_subscriber(key.clone())
-        .callback(callback)
+        .callback(logged)
         .await
         .map_err(NetError::zenoh(format!("cannot subscribe to {key}")))
+}
+
+/// Logs a received sample in the process's flight log, if one is armed ([`crate::flight`]):
+/// [`subscribe_with`] does it for each sample; a reader of a [`Subscriber`] calls it for each
+/// sample it takes.
+pub fn log_received(s: &Sample) {
+    if crate::flight::armed() {
+        crate::flight::received(s.key_expr().as_str(), &s.payload().to_bytes());
+    }
 }
 
 /// The subscriber [`subscribe`] and [`watch_peers`] return: samples queue in a ring of

@@ -8,8 +8,11 @@
 //! - [`keys`]: key expressions under a configurable prefix, process roles.
 //! - [`msg`]: messages that cross the network (state snapshot, base command, base status), with a
 //!   schema version.
+//! - [`brake`]: how a base stops on its own (the agents and the sim's drives): the whole
+//!   formation comes to rest at one moment.
 //! - [`scenario`]: the scenario file format (SPEC section 9); [`path`]: the target polyline.
 
+pub mod brake;
 pub mod error;
 pub mod frames;
 pub mod keys;

@@ -196,6 +196,13 @@ pub struct BaseCommand {
     pub state_seq: u64,
     /// The coordinator's compute time for this period, us (for latency accounting).
     pub compute_us: f64,
+    /// The speed of the fastest of the four bases this period (the largest of the four
+    /// commanded speeds, or while the coordinator holds, of the last ones it sent), m/s: an
+    /// agent that stops on its own brakes so as to come to rest when that base would
+    /// ([`crate::brake`]), and the four stop together. Absent (0): the agent brakes from its own
+    /// speed.
+    #[serde(default)]
+    pub formation_speed_mps: f64,
 }
 
 impl BaseCommand {
@@ -241,6 +248,15 @@ impl Message for BaseCommand {
         }
         if !self.v_mps.is_finite() {
             return Err(MessageError::NonFinite("v_mps"));
+        }
+        if !self.formation_speed_mps.is_finite() {
+            return Err(MessageError::NonFinite("formation_speed_mps"));
+        }
+        if self.formation_speed_mps < 0.0 {
+            return Err(MessageError::OutOfRange {
+                field: "formation_speed_mps",
+                detail: format!("{} is negative", self.formation_speed_mps),
+            });
         }
         Ok(())
     }
@@ -411,6 +427,7 @@ mod tests {
             v_mps: DVec2::new(0.1, -0.05),
             state_seq: 6,
             compute_us: 250.0,
+            formation_speed_mps: 0.11,
         }
     }
 
@@ -469,6 +486,26 @@ mod tests {
         let mut c = command();
         c.v_mps = DVec2::new(0.2, 0.01);
         assert!(c.check_speed(0.2).is_err());
+        let mut c = command();
+        c.formation_speed_mps = -0.1;
+        assert!(matches!(
+            BaseCommand::from_json(&c.to_json()),
+            Err(MessageError::OutOfRange {
+                field: "formation_speed_mps",
+                ..
+            })
+        ));
+    }
+
+    /// A sender that does not know `formation_speed_mps` (older, or a hand-written client) is
+    /// still understood: the agent then brakes from its own speed.
+    #[test]
+    fn a_command_without_the_formation_speed_decodes_with_none() {
+        let text = br#"{"schema":1,"base_id":2,"seq":7,"stamp_s":1.0,"valid_until_s":1.05,
+            "v_mps":[0.1,-0.05],"state_seq":6,"compute_us":250.0}"#;
+        let c = BaseCommand::from_json(text).unwrap();
+        assert_eq!(c.formation_speed_mps, 0.0);
+        assert_eq!(c.v_mps, DVec2::new(0.1, -0.05));
     }
 
     #[test]

@@ -60,6 +60,7 @@ fn command(seq: u64, base_id: u8) -> BaseCommand {
         v_mps: DVec2::new(0.06, 0.001 * base_id as f64),
         state_seq: seq,
         compute_us: 800.0,
+        formation_speed_mps: 0.06,
     }
 }
 

@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use cdpr_net::NetConfig;
 use cdpr_proto::NUM_BASES;
+use cdpr_proto::brake::{SharedBrake, formation_speed_mps};
 use cdpr_proto::keys::Role;
 use cdpr_proto::msg::{AppliedVelocity, Message, ObstacleState};
 use cdpr_proto::scenario::Scenario;
@@ -89,6 +90,8 @@ pub struct Latency {
 /// without the frozen agent's status, and they brake from the next state on, one period later:
 /// so a frozen agent's base and the others brake together (measured: `scripts/chaos-trials`).
 /// A killed agent's drive brakes at once (its token goes with its links), as the others do.
+/// A drive brakes as the agents do: to rest at the moment the fastest base gets there
+/// ([`cdpr_proto::brake`]).
 pub const MOTOR_WATCHDOG_S: f64 = 0.08;
 
 /// An obstacle payload larger than this is refused unread, bytes (one obstacle is about 90).
@@ -231,6 +234,9 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
     let mut publish_wall: HashMap<u64, f64> = HashMap::new();
     let mut applied = [DVec2::ZERO; NUM_BASES];
     let mut applied_at = [f64::NEG_INFINITY; NUM_BASES];
+    // The drives' own stops: a quiet agent's base brakes to rest when the fastest base would, as
+    // the agents brake theirs (cdpr_proto::brake), so that the four still stop together.
+    let mut drive_brakes = [SharedBrake::new(); NUM_BASES];
     let mut lockstep_faults = 0u64;
     let mut last_cmd_seq = [0u64; NUM_BASES];
     let wall0 = Instant::now();
@@ -278,6 +284,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
             tokio::select! {
                 r = tokio::time::timeout(left, applied_sub.recv_async()) => {
                     let Ok(Ok(s)) = r else { continue };
+                    cdpr_net::log_received(&s);
                     let Ok(a) = AppliedVelocity::from_json(&s.payload().to_bytes()) else { continue };
                     let i = (a.base_id - 1) as usize;
                     applied[i] = a.v_mps;
@@ -297,11 +304,15 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                 }
                 s = obstacle_sub.recv_async() => {
                     if let Ok(s) = s {
+                        cdpr_net::log_received(&s);
                         let r = take_obstacle(&mut world, &s.payload().to_bytes());
                         refused.note(r);
                     }
                 }
                 s = telemetry_sub.recv_async() => {
+                    if let Ok(s) = &s {
+                        cdpr_net::log_received(s);
+                    }
                     if let Ok(s) = s
                         && let Ok(t) = cdpr_proto::msg::Telemetry::from_json(&s.payload().to_bytes())
                     {
@@ -340,11 +351,15 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
         let fresh: [bool; NUM_BASES] = std::array::from_fn(|i| {
             wall - applied_at[i] < MOTOR_WATCHDOG_S && !agent_gone[i].load(Ordering::SeqCst)
         });
+        let speeds = world.bases().each_ref().map(|b| b.v);
+        let fastest_mps = formation_speed_mps(&speeds);
+        let decel_mps2 = world.params().robot.a_max_mps2;
         let cmds: [DVec2; NUM_BASES] = std::array::from_fn(|i| {
             if opts.lockstep || fresh[i] {
+                drive_brakes[i].release();
                 applied[i]
             } else {
-                DVec2::ZERO
+                drive_brakes[i].step(speeds[i], fastest_mps, decel_mps2, period)
             }
         });
         let rep = world.step(&cmds)?;

@@ -145,6 +145,7 @@ fn command(seq: u64) -> BaseCommand {
         v_mps: DVec2::new(0.1, -0.05),
         state_seq: seq,
         compute_us: 250.0,
+        formation_speed_mps: 0.1,
     }
 }
 
