@@ -412,7 +412,8 @@ pub fn merge_flight_logs(
         }
     }
     messages.sort_by(|a, b| (a.0, a.1, &a.2).cmp(&(b.0, b.1, &b.2)));
-    let mut rec = Recording::new(info, Some(out), None)?;
+    // Written after the run: compressed as tightly as zstd goes, since no loop waits for it.
+    let mut rec = Recording::with_packing(info, Some(out), None, cdpr_record::Packing::Tight)?;
     for (received, sent, key, payload) in &messages {
         rec.message(key, payload, *sent, *received)?;
     }

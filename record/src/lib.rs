@@ -27,4 +27,4 @@ pub mod writer;
 pub use error::RecordError;
 pub use live::LiveView;
 pub use reader::{RecordedMessage, RecordedRun};
-pub use writer::{RecordStats, Recording, RunInfo};
+pub use writer::{Packing, RecordStats, Recording, RunInfo};

@@ -26,6 +26,21 @@ use crate::topics::{self, ChannelSpec};
 /// Uncompressed size of a chunk, bytes: about a second of one CDPR's traffic.
 pub const CHUNK_SIZE: u64 = 256 * 1024;
 
+/// How hard the chunks are compressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Packing {
+    /// zstd's default level: for a recording written while the run goes (a recorder, an
+    /// in-process run), where the compressor shares the cores with the loop.
+    Live,
+    /// [`TIGHT_ZSTD_LEVEL`]: for a recording written after the run (the merged flight logs),
+    /// where only the time to write it counts. On a 70 s demo it gave 3.7 MB of chunks against
+    /// 4.8 MB at the default level.
+    Tight,
+}
+
+/// The zstd level of [`Packing::Tight`].
+pub const TIGHT_ZSTD_LEVEL: u32 = 19;
+
 /// What a recording says about its run (the MCAP metadata record [`topics::RUN_METADATA`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct RunInfo {
@@ -120,7 +135,7 @@ struct McapFile {
 }
 
 impl McapFile {
-    fn create(path: &Path, info: &RunInfo) -> Result<Self, RecordError> {
+    fn create(path: &Path, info: &RunInfo, packing: Packing) -> Result<Self, RecordError> {
         let file = File::create(path).map_err(|source| RecordError::Io {
             path: path.to_path_buf(),
             source,
@@ -128,6 +143,10 @@ impl McapFile {
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(CHUNK_SIZE))
+            .compression_level(match packing {
+                Packing::Live => 0,
+                Packing::Tight => TIGHT_ZSTD_LEVEL,
+            })
             .library(format!("cdpr-record {}", env!("CARGO_PKG_VERSION")))
             .create(file)?;
         writer.write_metadata(&Metadata {
@@ -202,6 +221,16 @@ impl Recording {
         path: Option<&Path>,
         live: Option<LiveView>,
     ) -> Result<Self, RecordError> {
+        Self::with_packing(info, path, live, Packing::Live)
+    }
+
+    /// [`Recording::new`] with the chunks compressed as `packing` says.
+    pub fn with_packing(
+        info: &RunInfo,
+        path: Option<&Path>,
+        live: Option<LiveView>,
+        packing: Packing,
+    ) -> Result<Self, RecordError> {
         let keys =
             Keys::new(&info.prefix).map_err(|e| RecordError::NotARecording(e.to_string()))?;
         let (robot, waypoints) = match info.scenario() {
@@ -218,7 +247,9 @@ impl Recording {
             }
             None => (RobotParams::default(), Vec::new()),
         };
-        let file = path.map(|p| McapFile::create(p, info)).transpose()?;
+        let file = path
+            .map(|p| McapFile::create(p, info, packing))
+            .transpose()?;
         Ok(Self {
             keys,
             raw: HashMap::new(),
