@@ -344,12 +344,17 @@ impl FlightRecording {
         &self.dir
     }
 
-    /// Merges the logs of `info`'s run into the MCAP file (with the run's summary if given)
-    /// and removes them.
+    /// Merges the logs of `info`'s run into the MCAP file (with the run's summary if given);
+    /// the logs go with `self`.
     pub fn finish(self, info: &RunInfo, summary_json: Option<&str>) -> Result<RecorderReport> {
-        let r = merge_flight_logs(&self.dir, info, &self.out, summary_json);
+        merge_flight_logs(&self.dir, info, &self.out, summary_json)
+    }
+}
+
+impl Drop for FlightRecording {
+    /// The logs are removed, merged or not (a run that failed leaves no directory behind).
+    fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.dir);
-        r
     }
 }
 

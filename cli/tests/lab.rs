@@ -3,7 +3,7 @@
 //! router, the coordinator and the sim in the lab's, every process a client of the router.
 //!
 //! - A lockstep run there equals the in-process run (the topology changes the transport, not
-//!   the outcome).
+//!   the outcome), and its recording, from the processes' flight logs, holds every message.
 //! - A real partition (robot 2's link set down for 2 s): every base comes to rest, the run
 //!   resumes by itself after the heal, without contact, the cables whole (how soon is printed).
 //!
@@ -66,8 +66,11 @@ fn lockstep_lab_run_equals_the_in_process_run(secure: bool) {
         .arg(&s)
         .arg("--trace")
         .arg(&t);
+    let recording = dir.join("lab.mcap");
     if secure {
         c.arg("--secure");
+    } else {
+        c.arg("--record").arg(&recording);
     }
     let out = c.output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -81,6 +84,20 @@ fn lockstep_lab_run_equals_the_in_process_run(secure: bool) {
     let lab: Summary = serde_json::from_str(&std::fs::read_to_string(&s).unwrap()).unwrap();
     let trace: Vec<TracePoint> =
         serde_json::from_str(&std::fs::read_to_string(&t).unwrap()).unwrap();
+    if !secure {
+        // Recorded from the processes' flight logs, across the namespaces: every message of
+        // the run, each once. Per period a state, four commands, four applied velocities, four
+        // statuses and the telemetry.
+        let run = cdpr_record::RecordedRun::open(&recording).unwrap();
+        assert!(run.complete);
+        let raw: u64 = run
+            .counts()
+            .iter()
+            .filter(|(k, _)| k.starts_with(&run.info.prefix))
+            .map(|(_, n)| *n)
+            .sum();
+        assert_eq!(raw, 14 * lab.periods, "{:?}", run.counts());
+    }
     std::fs::remove_dir_all(&dir).ok();
     let scenario = Scenario::from_file(&path).unwrap();
     let local = cdpr_closed_loop::run(&scenario, ControllerKind::Apf, true, |_| {}).unwrap();
