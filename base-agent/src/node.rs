@@ -246,13 +246,16 @@ impl Agent {
                 (lost && waited > Duration::from_millis(50)) || waited > LOCKSTEP_HUNG
             })
         } else {
-            // Only if no command made the agent tick for a period; while braking, on every
-            // boundary of the wall clock's periods (a stop may have begun between two), so
-            // that the four agents' brakes step in the same instants.
-            let since = if self.core.mode() == AgentMode::Stopping {
-                0.25
-            } else {
-                0.9
+            // Only if no command made the agent tick lately. While running, commands tick it
+            // every period and a lapse wakes it at the command's validity (`on_deadline`): the
+            // watchdog waits a period and a half, so that commands arriving just after the
+            // boundaries of the wall clock's periods (the states are published on them) do not
+            // make it tick twice a period. While braking, on every boundary (a stop may have
+            // begun between two), so that the four agents' brakes step in the same instants.
+            let since = match self.core.mode() {
+                AgentMode::Stopping => 0.25,
+                AgentMode::Running => 1.5,
+                _ => 0.9,
             };
             self.last_tick.elapsed().as_secs_f64() >= since * self.period_s
         };
