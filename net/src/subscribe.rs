@@ -24,9 +24,7 @@ where
 {
     // Every sample in the process's flight log, where one is armed (crate::flight).
     let logged = move |s: Sample| {
-        if crate::flight::armed() {
-            log_received(&s);
-        }
+        log_received(&s);
         callback(s)
     };
     session
