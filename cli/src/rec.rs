@@ -368,16 +368,9 @@ pub fn merge_flight_logs(
     out: &Path,
     summary_json: Option<&str>,
 ) -> Result<RecorderReport> {
-    use std::hash::{Hash, Hasher};
-    let digest = |key: &str, payload: &[u8]| {
-        let mut h = std::collections::hash_map::DefaultHasher::new();
-        key.hash(&mut h);
-        payload.hash(&mut h);
-        h.finish()
-    };
     let mut published = Vec::new();
-    // (key, payload) digest -> earliest arrival, the payload, whether a sender logged it.
-    let mut arrivals: HashMap<u64, (u64, String, Vec<u8>, bool)> = HashMap::new();
+    // (key, payload) -> the earliest arrival any process logged.
+    let mut arrivals: HashMap<(String, Vec<u8>), u64> = HashMap::new();
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("cannot read {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -389,32 +382,25 @@ pub fn merge_flight_logs(
             match e.direction {
                 cdpr_net::flight::Direction::Published => published.push(e),
                 cdpr_net::flight::Direction::Received if !e.payload.is_empty() => {
-                    let d = digest(&e.key, &e.payload);
-                    let slot = arrivals
-                        .entry(d)
-                        .or_insert((e.time_ns, e.key, e.payload, false));
-                    slot.0 = slot.0.min(e.time_ns);
+                    let at = arrivals.entry((e.key, e.payload)).or_insert(e.time_ns);
+                    *at = (*at).min(e.time_ns);
                 }
                 cdpr_net::flight::Direction::Received => {}
             }
         }
     }
-    // (receive ns, publish ns, key, payload)
+    // (receive ns, publish ns, key, payload). What a sender logged takes its arrival out of
+    // `arrivals`; what is left there came from outside the run.
     let mut messages: Vec<(u64, u64, String, Vec<u8>)> = Vec::with_capacity(published.len());
     for e in published {
-        let received = match arrivals.get_mut(&digest(&e.key, &e.payload)) {
-            Some(a) => {
-                a.3 = true;
-                a.0.max(e.time_ns)
-            }
-            None => e.time_ns,
-        };
-        messages.push((received, e.time_ns, e.key, e.payload));
+        let sent = (e.key, e.payload);
+        let received = arrivals
+            .remove(&sent)
+            .map_or(e.time_ns, |at| at.max(e.time_ns));
+        messages.push((received, e.time_ns, sent.0, sent.1));
     }
-    for (_, (at, key, payload, sent_by_run)) in arrivals {
-        if !sent_by_run {
-            messages.push((at, at, key, payload));
-        }
+    for ((key, payload), at) in arrivals {
+        messages.push((at, at, key, payload));
     }
     messages.sort_by(|a, b| (a.0, a.1, &a.2).cmp(&(b.0, b.1, &b.2)));
     // Written after the run: compressed as tightly as zstd goes, since no loop waits for it.

@@ -156,9 +156,7 @@ impl Node {
         } else {
             cdpr_net::now_s()
         };
-        let hold = self.hold_reason();
-        let held = hold.is_some();
-        let (commands, telemetry) = if let Some(reason) = hold {
+        let (commands, telemetry) = if let Some(reason) = self.hold_reason() {
             self.coord.held();
             let why = format!("holding still: {reason}");
             (
@@ -181,12 +179,11 @@ impl Node {
             )
         } else {
             let out = self.coord.cycle(&snap);
+            // While held, the commands go on saying the speed the formation last moved at.
+            self.formation_speed_mps = formation_speed_mps(&out.commands);
             (out.commands, out.telemetry(&snap))
         };
         self.seq += 1;
-        if !held {
-            self.formation_speed_mps = formation_speed_mps(&commands);
-        }
         for (i, p) in self.cmd_pubs.iter().enumerate() {
             let c = BaseCommand {
                 schema: SCHEMA_VERSION,

@@ -89,27 +89,29 @@ fn now_ns() -> u64 {
 
 /// Arms the flight recorder from [`ENV`], once, at a node's start ([`crate::run_node`]).
 pub fn install() -> Result<()> {
-    let dir = std::env::var_os(ENV).map(PathBuf::from);
-    let file = match dir {
-        None => None,
-        Some(dir) => Some(create(&dir)?),
+    let Some(dir) = std::env::var_os(ENV).map(PathBuf::from) else {
+        let _ = LOG.set(None);
+        return Ok(());
     };
-    let log = file.as_ref().map(|_| Log {
+    let (path, w) = create(&dir)?;
+    let log = Log {
         pending: std::sync::Mutex::new(Vec::with_capacity(1024)),
         done: std::sync::atomic::AtomicBool::new(false),
         thread: std::sync::Mutex::new(None),
-    });
-    if LOG.set(log).is_err() {
+    };
+    // Armed already (a second call): that log stands.
+    let Ok(()) = LOG.set(Some(log)) else {
         return Ok(());
-    }
-    if let (Some(Some(log)), Some((path, w))) = (LOG.get(), file) {
-        let t = std::thread::Builder::new()
-            .name("flight-log".into())
-            .spawn(move || writer(log, w))
-            .map_err(|e| failed(&path, format!("cannot start its thread: {e}")))?;
-        if let Ok(mut slot) = log.thread.lock() {
-            *slot = Some(t);
-        }
+    };
+    let Some(Some(log)) = LOG.get() else {
+        return Ok(());
+    };
+    let t = std::thread::Builder::new()
+        .name("flight-log".into())
+        .spawn(move || writer(log, w))
+        .map_err(|e| failed(&path, format!("cannot start its thread: {e}")))?;
+    if let Ok(mut slot) = log.thread.lock() {
+        *slot = Some(t);
     }
     Ok(())
 }
