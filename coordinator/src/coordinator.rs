@@ -8,7 +8,9 @@
 //! ```
 //!
 //! Every obstacle in view gets a constant-velocity Kalman filter (`cdpr_oac::estimate`), by id.
-//! The OAC's state shows the obstacle of smallest time to contact (`cdpr_oac::attention`), led
+//! The OAC's state shows the obstacle in the way (the one the avoidance target lies beyond on
+//! the path ahead) unless another one arrives clearly sooner, by time to contact
+//! (`cdpr_oac::attention`), led
 //! as the controller asks; the fusion weight is that of the nearest obstacle; the safety shield
 //! ([`crate::shield`]) guards the fused command against all of them.
 
@@ -218,29 +220,36 @@ impl Coordinator {
         let target = self.target.advance(dt, snap.mp, reset_by);
         self.tracker.observe(snap.t_s, &snap.obstacles);
         let v_formation = self.prev_commands.iter().sum::<DVec2>() / NUM_BASES as f64;
-        let attended = self
-            .attention
-            .attend(snap.mp, v_formation, &snap.obstacles, |id| {
-                self.tracker.velocity(id)
-            });
-        let obstacle = attended.map(|i| &snap.obstacles[i]);
-        let oac_target = if self
+        let targets_beyond = self
             .avoidance
             .as_ref()
-            .is_some_and(|a| a.targets_beyond_obstacles())
-        {
-            let (p, beyond) = self
-                .target
-                .avoidance_target_beyond(&target, &snap.obstacles);
+            .is_some_and(|a| a.targets_beyond_obstacles());
+        // The avoidance target, and the obstacle on the path ahead it lies beyond: that one is
+        // shown to the controller unless another arrives clearly first.
+        let (beyond_p, beyond) = if targets_beyond {
+            self.target
+                .avoidance_target_beyond(&target, &snap.obstacles)
+        } else {
+            (target.p, None)
+        };
+        let attended = self.attention.attend_in_the_way(
+            snap.mp,
+            v_formation,
+            &snap.obstacles,
+            |id| self.tracker.velocity(id),
+            beyond,
+        );
+        let obstacle = attended.map(|i| &snap.obstacles[i]);
+        let oac_target = if targets_beyond {
             // The choice of passing over is made for the obstacle the target lies beyond, on
             // its measured position, and shown in the target's height.
             match (&mut self.over, beyond) {
                 (Some(over), Some(i)) => {
                     let o = &snap.obstacles[i];
-                    over.observe(snap.t_s, snap.mp, p, o);
-                    over.target_for(p, o)
+                    over.observe(snap.t_s, snap.mp, beyond_p, o);
+                    over.target_for(beyond_p, o)
                 }
-                _ => p,
+                _ => beyond_p,
             }
         } else {
             target.p

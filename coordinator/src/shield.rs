@@ -54,13 +54,19 @@
 //! worst violation, i.e. `u` maximises the worst barrier, the closest to `v*` among those.
 //! One solve per period, and never an infeasible program.
 //!
-//! Barriers whose slack at `v*` is above `activation_m` at every instant are left out (they
-//! cannot bind); the program takes every pair of bodies at the instant where `v*` leaves it the
-//! least clearance, then the other instants, tightest first, up to `max_constraints` rows, so
-//! that it has a fixed size: both programs are built once and updated in place every period
-//! (Clarabel's data updating, with presolve and equilibration off). An interior-point solver
-//! has no primal-dual warm start; what is reused is the whole problem set-up and the KKT
-//! system's symbolic structure.
+//! The program holds at most `max_constraints` barrier rows, so that it has a fixed size: both
+//! programs are built once and updated in place every period (Clarabel's data updating, with
+//! presolve and equilibration off). It starts from the rows whose slack at `v*` is below
+//! `activation_m`: every pair of bodies at the instant where `v*` leaves it the least
+//! clearance, then the other instants, tightest first. Every row, in the program or not, is
+//! then checked at the solution; the violated ones take the places of the loosest rows and the
+//! program is solved again (constraint generation, at most three solves). Without that check a
+//! row left out could be violated unseen: with two obstacles near, the 32 pairs of bodies fill
+//! the program at their tightest instants, and a base corrected away from one instant of an
+//! obstacle walking in drove into another instant's barrier (19 periods of base contact in a
+//! random scenario with two obstacles; none with the check). An interior-point solver has no
+//! primal-dual warm start; what is reused is the whole problem set-up and the KKT system's
+//! symbolic structure.
 //!
 //! The parameters are [`cdpr_proto::params::ShieldParams`].
 
@@ -101,6 +107,13 @@ const SOLVER_MAX_ITERATIONS: u32 = 50;
 
 /// A shared slack above this makes the period infeasible, m.
 const INFEASIBLE_ABOVE_M: f64 = 1e-5;
+
+/// A row left out of the program that the solution violates by more than this is added to it,
+/// m (above Clarabel's tolerance).
+const VIOLATION_TOL_M: f64 = 2e-5;
+
+/// Most solves of one period's program (constraint generation, see [`Shield::filter`]).
+const GENERATION_ROUNDS: usize = 3;
 
 /// Step of the numerical derivative of the MP's equilibrium, m.
 const JACOBIAN_STEP_M: f64 = 1e-5;
@@ -429,47 +442,78 @@ impl Shield {
         let v_max = self.robot.v_max_mps;
         let fused = fused.map(|v| clamp_norm(v, v_max));
         let u_f = to_action(&fused);
-        let Some(mut rows) = self.rows(bases, mp, obstacles) else {
+        let Some(all) = self.rows(bases, mp, obstacles) else {
             // The cables cannot all reach: nothing to linearise; brake.
             return self.finish(start, fused, self.brake(), ShieldStatus::Infeasible, 0, &[]);
         };
-        rows.retain(|r| r.slack(&u_f) < self.params.activation_m);
-        let worst = rows
+        let near = all
+            .iter()
+            .filter(|r| r.slack(&u_f) < self.params.activation_m)
+            .count() as u32;
+        let worst = all
             .iter()
             .map(|r| r.slack(&u_f))
             .fold(f64::INFINITY, f64::min);
         if worst >= -SATISFIED_TOL_M {
-            return self.finish(
-                start,
-                fused,
-                fused,
-                ShieldStatus::Pass,
-                rows.len() as u32,
-                &rows,
-            );
+            return self.finish(start, fused, fused, ShieldStatus::Pass, near, &all);
         }
-        // Every pair of bodies first, each at the instant of the horizon where the fused command
-        // leaves it the least clearance; then the other instants, tightest first, up to the
-        // program's size.
-        rows.sort_by(|a, b| a.slack(&u_f).total_cmp(&b.slack(&u_f)));
+        // The program: every pair of bodies first, each at the instant of the horizon where the
+        // fused command leaves it the least clearance; then the other instants, tightest first,
+        // up to the program's size; only rows within the activation distance.
+        let mut order: Vec<usize> = (0..all.len())
+            .filter(|&i| all[i].slack(&u_f) < self.params.activation_m)
+            .collect();
+        order.sort_by(|&a, &b| all[a].slack(&u_f).total_cmp(&all[b].slack(&u_f)));
         let mut seen = std::collections::BTreeSet::new();
-        let (mut rows, rest): (Vec<Row>, Vec<Row>) =
-            rows.into_iter().partition(|r| seen.insert(r.pair));
-        rows.extend(rest);
-        rows.truncate(self.params.max_constraints as usize);
-        let n = rows.len() as u32;
-        match self.solve(&rows, &u_f) {
-            Some((u, slack)) if slack <= INFEASIBLE_ABOVE_M => {
-                self.finish(start, fused, u, ShieldStatus::Corrected, n, &rows)
+        let (mut program, rest): (Vec<usize>, Vec<usize>) =
+            order.into_iter().partition(|&i| seen.insert(all[i].pair));
+        program.extend(rest);
+        let k = self.params.max_constraints as usize;
+        program.truncate(k);
+        // Constraint generation: a row left out may be violated by the solution (another
+        // instant of a pair whose tightest instant moved, a barrier the correction itself
+        // closed, one beyond the activation distance). Every row is checked at the solution;
+        // the violated ones take the places of the loosest rows and the program is solved
+        // again, at most `GENERATION_ROUNDS` times.
+        let mut result = None;
+        for round in 0..GENERATION_ROUNDS {
+            let rows: Vec<Row> = program.iter().map(|&i| all[i]).collect();
+            let Some((u, slack)) = self.solve(&rows, &u_f) else {
+                break;
+            };
+            let ua = to_action(&u);
+            let mut violated: Vec<usize> = (0..all.len())
+                .filter(|&i| all[i].slack(&ua) + slack < -VIOLATION_TOL_M)
+                .filter(|i| !program.contains(i))
+                .collect();
+            result = Some((u, slack, violated.is_empty()));
+            if violated.is_empty() || round + 1 == GENERATION_ROUNDS {
+                break;
             }
-            Some((u, _)) => self.finish(start, fused, u, ShieldStatus::Infeasible, n, &rows),
+            violated.sort_by(|&a, &b| all[a].slack(&ua).total_cmp(&all[b].slack(&ua)));
+            if program.len() < k {
+                let room = k - program.len();
+                program.extend(violated.drain(..room.min(violated.len())));
+            }
+            // The loosest rows of the program at the solution make way.
+            program.sort_by(|&a, &b| all[a].slack(&ua).total_cmp(&all[b].slack(&ua)));
+            let keep = program.len().saturating_sub(violated.len()).max(k / 2);
+            program.truncate(keep);
+            program.extend(violated.into_iter().take(k - keep));
+        }
+        let n = program.len() as u32;
+        match result {
+            Some((u, slack, true)) if slack <= INFEASIBLE_ABOVE_M => {
+                self.finish(start, fused, u, ShieldStatus::Corrected, n, &all)
+            }
+            Some((u, _, _)) => self.finish(start, fused, u, ShieldStatus::Infeasible, n, &all),
             None => self.finish(
                 start,
                 fused,
                 self.brake(),
                 ShieldStatus::Infeasible,
                 n,
-                &rows,
+                &all,
             ),
         }
     }
@@ -749,6 +793,48 @@ mod tests {
         // of 150 measured), no command that keeps every barrier: those periods still keep every
         // clearance above.
         assert!(infeasible < 20, "{infeasible}");
+    }
+
+    #[test]
+    fn rows_left_out_of_a_small_program_are_still_kept_by_the_solution() {
+        // The smallest program (8 rows) against two obstacles, 52 pairs of bodies: one standing
+        // ahead, one walking in from the side, the fused command at full speed into both.
+        let p = Params::default();
+        let params = ShieldParams {
+            max_constraints: 8,
+            ..p.shield.clone()
+        };
+        let mut s = Shield::new(&params, &p.robot, p.sim.control_period_s);
+        let mut bases = nominal_bases(DVec2::ZERO, 0.29);
+        let ahead = cylinder(0.355 + 0.15 + 0.12, 0.0, 0.5);
+        let mut walker = cylinder(0.1, 0.305 + 0.15 + 0.3, 0.5);
+        walker.id = 1;
+        let v_w = DVec2::new(0.0, -0.1);
+        let v = [DVec2::new(0.2, 0.1); 4];
+        let margin = p.shield.obstacle_margin_m;
+        let half = DVec2::new(0.15, 0.10);
+        for _ in 0..150 {
+            let mp = lowest_point_in_balls(&bases.map(|b| anchor_of(b, 0.9)), 0.7).unwrap();
+            let moving = [
+                still(ahead),
+                MovingObstacle {
+                    obstacle: walker,
+                    v: v_w,
+                },
+            ];
+            let out = s.filter(&bases, mp, &moving, &v);
+            assert!(out.constraints <= 8);
+            for i in 0..4 {
+                bases[i] += (out.commands[i] * 0.02).extend(0.0);
+            }
+            walker.p += (v_w * 0.02).extend(0.0);
+            for o in [ahead, walker] {
+                for b in &bases {
+                    let (d, _) = rect_disk(b.truncate(), half, o.p.truncate(), 0.15);
+                    assert!(d >= margin - 5e-3, "{o:?}: clearance {d}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -155,27 +155,25 @@ impl TargetTracker {
         let step = self.config.reset_step_m.max(1e-3);
         let from = (self.s_mp_m - self.config.avoidance_lookbehind_m).max(0.0);
         let until = (self.s_mp_m + self.config.avoidance_lookahead_m).min(end);
+        // Crossing after crossing along the path: the first whose point beyond lies ahead of
+        // both the tracked target and the MP is the one to go round or over. One already
+        // passed (its point beyond behind the MP) hands on to the next, so that with several
+        // obstacles on the path the target goes beyond each in turn.
         let mut s = from;
-        let mut first = None;
         while s < until {
-            first = across(self.path.point_at(s));
-            if first.is_some() {
-                break;
+            let Some(first) = across(self.path.point_at(s)) else {
+                s += step;
+                continue;
+            };
+            while s < end && across(self.path.point_at(s)).is_some() {
+                s += step;
             }
-            s += step;
+            let beyond = (s + self.config.avoidance_beyond_m).min(end);
+            if beyond > target.s_m && beyond > self.s_mp_m {
+                return (self.path.point_at(beyond), Some(first));
+            }
         }
-        let Some(first) = first else {
-            return (target.p, None);
-        };
-        while s < end && across(self.path.point_at(s)).is_some() {
-            s += step;
-        }
-        let s = (s + self.config.avoidance_beyond_m).min(end);
-        if s <= target.s_m || s <= self.s_mp_m {
-            (target.p, None)
-        } else {
-            (self.path.point_at(s), Some(first))
-        }
+        (target.p, None)
     }
 
     /// Target reset (Section III-A): if the target at arc length `s` lies inside an obstacle's
@@ -297,5 +295,30 @@ mod tests {
         // An obstacle more than the look-behind (0.6 m) behind the MP is forgotten.
         let behind = obstacle(0.7, 0.9);
         assert_eq!(t.avoidance_target(&target, &[behind]), target.p);
+    }
+
+    #[test]
+    fn with_two_obstacles_on_the_path_the_avoidance_target_goes_beyond_each_in_turn() {
+        // Far sides at x = 1.21 and 2.41; points beyond at 1.56 and 2.76.
+        let (first, second) = (obstacle(1.0, 0.9), obstacle(2.2, 0.9));
+        let both = [first, second];
+        let mut t = TargetTracker::new(line(), 0.05, TargetConfig::default());
+        let target = t.advance(0.02, DVec3::new(0.3, 0.0, 0.26), &both);
+        let (p, beyond) = t.avoidance_target_beyond(&target, &both);
+        assert!(
+            (p.x - 1.56).abs() < 0.011 && beyond == Some(0),
+            "{p} {beyond:?}"
+        );
+        // The MP past the first's point beyond, the first still within the look-behind: the
+        // target lies beyond the second, not at the tracked target.
+        let mut target = target;
+        for k in 1..=13 {
+            target = t.advance(0.02, DVec3::new(0.3 + 0.1 * k as f64, 0.0, 0.26), &both);
+        }
+        let (p, beyond) = t.avoidance_target_beyond(&target, &both);
+        assert!(
+            (p.x - 2.76).abs() < 0.011 && beyond == Some(1),
+            "{p} {beyond:?}"
+        );
     }
 }

@@ -19,6 +19,14 @@
 //! distance (see [`CLOSING_FLOOR_MPS`]). The fusion weight (eq. 14) and the target reset still see every obstacle, and the
 //! safety shield guards against all of them.
 //!
+//! The obstacle in the way, the one the avoidance target lies beyond on the path ahead, is
+//! shown before the others unless one of them arrives clearly first
+//! ([`Attention::attend_in_the_way`]): the policy was trained on a target just beyond the
+//! obstacle it sees, and with two obstacles on the path, the one just gone round is often
+//! still the nearer in time while the next one is what blocks the way (a formation shown the
+//! one behind it walked into the next one's barrier and stalled there: 10 of 40 scenarios
+//! with two obstacles).
+//!
 //! [`Attention`] adds hysteresis: the obstacle shown stays shown until another one's time to
 //! contact is [`SWITCH_MARGIN_S`] shorter (or, both within reach, its surface
 //! [`SWITCH_MARGIN_M`] nearer), or it is gone. Without it, two obstacles of similar times to
@@ -110,10 +118,25 @@ impl Attention {
         obstacles: &[ObstacleState],
         velocity: impl Fn(u32) -> DVec2,
     ) -> Option<usize> {
+        self.attend_in_the_way(mp, v_f, obstacles, velocity, None)
+    }
+
+    /// [`Self::attend`] with `in_the_way`, the index of the obstacle the avoidance target lies
+    /// beyond: it takes the place of the one shown before (it is held like it), so that another
+    /// obstacle is shown instead only if it arrives [`SWITCH_MARGIN_S`] sooner.
+    pub fn attend_in_the_way(
+        &mut self,
+        mp: DVec3,
+        v_f: DVec2,
+        obstacles: &[ObstacleState],
+        velocity: impl Fn(u32) -> DVec2,
+        in_the_way: Option<usize>,
+    ) -> Option<usize> {
         let best = attend(mp, v_f, obstacles, &velocity)?;
-        let held = self
-            .current
-            .and_then(|id| obstacles.iter().position(|o| o.id == id));
+        let held = in_the_way.filter(|&i| i < obstacles.len()).or_else(|| {
+            self.current
+                .and_then(|id| obstacles.iter().position(|o| o.id == id))
+        });
         let chosen = match held {
             Some(h) if h != best => {
                 let tau = |i: usize| {
@@ -203,5 +226,35 @@ mod tests {
         assert_eq!(attention.attend(mp, v_f, &obstacles[..1], slow), Some(0));
         attention.reset();
         assert_eq!(attention.current(), None);
+    }
+
+    #[test]
+    fn the_obstacle_in_the_way_is_shown_unless_another_arrives_clearly_first() {
+        let mp = DVec3::new(0.0, 0.0, 0.26);
+        let v_f = DVec2::new(0.06, 0.0);
+        let mut attention = Attention::new();
+        // Obstacle 0 just gone round, behind and nearer; obstacle 1 ahead on the path.
+        let obstacles = [at(0, -0.8, 0.3), at(1, 0.9, 0.0)];
+        let still = |_| DVec2::ZERO;
+        assert_eq!(attention.attend(mp, v_f, &obstacles, still), Some(0));
+        assert_eq!(
+            attention.attend_in_the_way(mp, v_f, &obstacles, still, Some(1)),
+            Some(1)
+        );
+        // Held afterwards, like any obstacle shown.
+        assert_eq!(attention.attend(mp, v_f, &obstacles, still), Some(1));
+        // One walking in fast from the side arrives first: it is shown.
+        let obstacles = [at(0, 0.0, 1.4), at(1, 1.3, 0.0)];
+        let fast = |id: u32| {
+            if id == 0 {
+                DVec2::new(0.0, -0.2)
+            } else {
+                DVec2::ZERO
+            }
+        };
+        assert_eq!(
+            attention.attend_in_the_way(mp, v_f, &obstacles, fast, Some(1)),
+            Some(0)
+        );
     }
 }
