@@ -3,6 +3,11 @@
 //! Foxglove app, or any client of that protocol, connected to `ws://HOST:PORT` sees the robot
 //! move while it moves. Built on the Foxglove SDK's server: each channel is advertised when its
 //! first message comes, and a message goes only to the clients subscribed to its channel.
+//!
+//! A client that subscribes the moment it reads an advertisement may be answered with a status
+//! "Unknown channel ID": the SDK's server (0.30.3) sends the advertisement before it records the
+//! channel as advertised to that client. Subscribing again succeeds (the Foxglove app subscribes
+//! later, when a panel asks; `record/tests/round_trip.rs` shows a client that asks again).
 
 use std::collections::HashMap;
 use std::sync::Arc;

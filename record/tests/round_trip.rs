@@ -290,6 +290,21 @@ async fn a_websocket_client_sees_the_live_scene() {
         match msg {
             Ws::Text(text) => {
                 let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+                // The Foxglove SDK's server (0.30.3, `ConnectedClient::advertise_channels`)
+                // sends an advertisement before it records the channel as advertised: a
+                // subscription sent at once may come back "Unknown channel ID" (about one run
+                // in four with the other tests of this file beside it). A client asks again.
+                if let Some(id) = scene_channel
+                    && v["op"] == "status"
+                    && v["message"] == format!("Unknown channel ID: {id}")
+                {
+                    tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+                    let sub = serde_json::json!({
+                        "op": "subscribe",
+                        "subscriptions": [{ "id": 1, "channelId": id }],
+                    });
+                    ws.send(Ws::Text(sub.to_string().into())).await.unwrap();
+                }
                 if v["op"] == "advertise" {
                     for ch in v["channels"].as_array().unwrap() {
                         if ch["topic"] == topics::SCENE && scene_channel.is_none() {
