@@ -797,8 +797,9 @@ mod tests {
 
     #[test]
     fn rows_left_out_of_a_small_program_are_still_kept_by_the_solution() {
-        // The smallest program (8 rows) against two obstacles, 52 pairs of bodies: one standing
-        // ahead, one walking in from the side, the fused command at full speed into both.
+        // The smallest program (8 rows) against two obstacles, 32 pairs of bodies at six instants
+        // each (192 rows): one standing ahead, one walking in from the side, the fused command at
+        // full speed into both.
         let p = Params::default();
         let params = ShieldParams {
             max_constraints: 8,
