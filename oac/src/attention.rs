@@ -23,9 +23,9 @@
 //! shown before the others unless one of them arrives clearly first
 //! ([`Attention::attend_in_the_way`]): the policy was trained on a target just beyond the
 //! obstacle it sees, and with two obstacles on the path, the one just gone round is often
-//! still the nearer in time while the next one is what blocks the way (a formation shown the
-//! one behind it walked into the next one's barrier and stalled there: 10 of 40 scenarios
-//! with two obstacles).
+//! still the nearer in time while the next one is what blocks the way: a formation shown the
+//! one behind it while its target lay beyond the next one drove towards the next one's barrier
+//! unseen and stalled there.
 //!
 //! [`Attention`] adds hysteresis: the obstacle shown stays shown until another one's time to
 //! contact is [`SWITCH_MARGIN_S`] shorter (or, both within reach, its surface
