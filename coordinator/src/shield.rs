@@ -446,14 +446,11 @@ impl Shield {
             // The cables cannot all reach: nothing to linearise; brake.
             return self.finish(start, fused, self.brake(), ShieldStatus::Infeasible, 0, &[]);
         };
-        let near = all
-            .iter()
-            .filter(|r| r.slack(&u_f) < self.params.activation_m)
-            .count() as u32;
-        let worst = all
-            .iter()
-            .map(|r| r.slack(&u_f))
-            .fold(f64::INFINITY, f64::min);
+        // Each row's slack at the fused command, once.
+        let at_fused: Vec<f64> = all.iter().map(|r| r.slack(&u_f)).collect();
+        let activation = self.params.activation_m;
+        let near = at_fused.iter().filter(|&&h| h < activation).count() as u32;
+        let worst = at_fused.iter().copied().fold(f64::INFINITY, f64::min);
         if worst >= -SATISFIED_TOL_M {
             return self.finish(start, fused, fused, ShieldStatus::Pass, near, &all);
         }
@@ -461,9 +458,9 @@ impl Shield {
         // fused command leaves it the least clearance; then the other instants, tightest first,
         // up to the program's size; only rows within the activation distance.
         let mut order: Vec<usize> = (0..all.len())
-            .filter(|&i| all[i].slack(&u_f) < self.params.activation_m)
+            .filter(|&i| at_fused[i] < activation)
             .collect();
-        order.sort_by(|&a, &b| all[a].slack(&u_f).total_cmp(&all[b].slack(&u_f)));
+        order.sort_by(|&a, &b| at_fused[a].total_cmp(&at_fused[b]));
         let mut seen = std::collections::BTreeSet::new();
         let (mut program, rest): (Vec<usize>, Vec<usize>) =
             order.into_iter().partition(|&i| seen.insert(all[i].pair));
@@ -482,21 +479,25 @@ impl Shield {
                 break;
             };
             let ua = to_action(&u);
+            let at_u: Vec<f64> = all.iter().map(|r| r.slack(&ua)).collect();
+            let mut in_program = vec![false; all.len()];
+            for &i in &program {
+                in_program[i] = true;
+            }
             let mut violated: Vec<usize> = (0..all.len())
-                .filter(|&i| all[i].slack(&ua) + slack < -VIOLATION_TOL_M)
-                .filter(|i| !program.contains(i))
+                .filter(|&i| !in_program[i] && at_u[i] + slack < -VIOLATION_TOL_M)
                 .collect();
             result = Some((u, slack, violated.is_empty()));
             if violated.is_empty() || round + 1 == GENERATION_ROUNDS {
                 break;
             }
-            violated.sort_by(|&a, &b| all[a].slack(&ua).total_cmp(&all[b].slack(&ua)));
+            violated.sort_by(|&a, &b| at_u[a].total_cmp(&at_u[b]));
             if program.len() < k {
                 let room = k - program.len();
                 program.extend(violated.drain(..room.min(violated.len())));
             }
             // The loosest rows of the program at the solution make way.
-            program.sort_by(|&a, &b| all[a].slack(&ua).total_cmp(&all[b].slack(&ua)));
+            program.sort_by(|&a, &b| at_u[a].total_cmp(&at_u[b]));
             let keep = program.len().saturating_sub(violated.len()).max(k / 2);
             program.truncate(keep);
             program.extend(violated.into_iter().take(k - keep));
@@ -562,18 +563,20 @@ impl Shield {
         let commands = out.map(|v| clamp_norm(v, v_max));
         self.prev = Some(commands);
         let u = to_action(&commands);
+        // Every row's slack once (192 rows with two obstacles), the smallest kept.
         let tightest = rows
             .iter()
-            .min_by(|a, b| a.slack(&u).total_cmp(&b.slack(&u)));
+            .map(|r| (r.kind, r.slack(&u)))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
         ShieldOutput {
             commands,
             status,
             max_correction_mps: (0..NUM_BASES)
                 .map(|i| (commands[i] - fused[i]).length())
                 .fold(0.0, f64::max),
-            worst_slack_m: tightest.map_or(f64::INFINITY, |r| r.slack(&u)),
+            worst_slack_m: tightest.map_or(f64::INFINITY, |(_, h)| h),
             constraints,
-            tightest: tightest.map(|r| r.kind),
+            tightest: tightest.map(|(kind, _)| kind),
             solve_us: start.elapsed().as_secs_f64() * 1e6,
         }
     }

@@ -278,6 +278,14 @@ async fn a_websocket_client_sees_the_live_scene() {
             }
         })
     };
+    // Subscription 1 to channel `id`.
+    let subscribe = |id: u64| {
+        let sub = serde_json::json!({
+            "op": "subscribe",
+            "subscriptions": [{ "id": 1, "channelId": id }],
+        });
+        Ws::Text(sub.to_string().into())
+    };
     let mut scene_channel = None;
     let mut got_scene = None;
     let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(20);
@@ -299,11 +307,7 @@ async fn a_websocket_client_sees_the_live_scene() {
                     && v["message"] == format!("Unknown channel ID: {id}")
                 {
                     tokio::time::sleep(std::time::Duration::from_millis(20)).await;
-                    let sub = serde_json::json!({
-                        "op": "subscribe",
-                        "subscriptions": [{ "id": 1, "channelId": id }],
-                    });
-                    ws.send(Ws::Text(sub.to_string().into())).await.unwrap();
+                    ws.send(subscribe(id)).await.unwrap();
                 }
                 if v["op"] == "advertise" {
                     for ch in v["channels"].as_array().unwrap() {
@@ -311,11 +315,7 @@ async fn a_websocket_client_sees_the_live_scene() {
                             assert_eq!(ch["schemaName"], "foxglove.SceneUpdate");
                             let id = ch["id"].as_u64().unwrap();
                             scene_channel = Some(id);
-                            let sub = serde_json::json!({
-                                "op": "subscribe",
-                                "subscriptions": [{ "id": 1, "channelId": id }],
-                            });
-                            ws.send(Ws::Text(sub.to_string().into())).await.unwrap();
+                            ws.send(subscribe(id)).await.unwrap();
                         }
                     }
                 }
