@@ -60,6 +60,13 @@ pub struct DeployConfig {
     /// choice of passing over is on. The evaluation inside the coordinator keeps 0 (the
     /// training heights). 0: off.
     pub low_share: f64,
+    /// Share of the rollouts drawn from [`ScenarioMix::TwoObstacles`] (0: none). Rollouts of
+    /// the other mixes teach the policy the states the paper's single obstacle never leads to:
+    /// a formation deformed by one detour meeting the next obstacle, an obstacle that keeps
+    /// walking at it. With both shares 0 the rollouts draw exactly as before.
+    pub two_obstacles_share: f64,
+    /// Share of the rollouts drawn from [`ScenarioMix::NeverStops`] (0: none).
+    pub never_stops_share: f64,
 }
 
 impl Default for DeployConfig {
@@ -74,6 +81,8 @@ impl Default for DeployConfig {
             obstacle_along_m: [1.0, 2.0],
             label_within_m: 1.4,
             low_share: 0.0,
+            two_obstacles_share: 0.0,
+            never_stops_share: 0.0,
         }
     }
 }
@@ -97,6 +106,21 @@ impl DeployConfig {
                 "deploy.low_share",
                 self.low_share,
                 "must lie in [0, 1]",
+            ));
+        }
+        for (field, share) in [
+            ("deploy.two_obstacles_share", self.two_obstacles_share),
+            ("deploy.never_stops_share", self.never_stops_share),
+        ] {
+            if !(0.0..=1.0).contains(&share) {
+                return Err(ConfigError::invalid(field, share, "must lie in [0, 1]"));
+            }
+        }
+        if self.two_obstacles_share + self.never_stops_share > 1.0 {
+            return Err(ConfigError::invalid(
+                "deploy.never_stops_share",
+                self.two_obstacles_share + self.never_stops_share,
+                "with deploy.two_obstacles_share must sum to at most 1",
             ));
         }
         if !(0.0..=1.0).contains(&self.bc_share) {
@@ -258,6 +282,30 @@ pub fn random_scenario_of(
 ) -> Result<Scenario, ConfigError> {
     let text = random_scenario_text(cfg, env, mix, rng)?;
     Scenario::from_toml_str(&text, "<deploy rollout>")
+}
+
+/// A rollout's random scenario: its mix drawn by the shares of `cfg`
+/// ([`DeployConfig::two_obstacles_share`], [`DeployConfig::never_stops_share`]), the paper's
+/// where both are 0 (then no number is drawn for the mix, so a seed's rollouts stay as they
+/// were without these settings).
+pub fn rollout_scenario(
+    cfg: &DeployConfig,
+    env: &EnvConfig,
+    rng: &mut ChaCha8Rng,
+) -> Result<(ScenarioMix, Scenario), ConfigError> {
+    let mix = if cfg.two_obstacles_share > 0.0 || cfg.never_stops_share > 0.0 {
+        let u: f64 = rng.random();
+        if u < cfg.two_obstacles_share {
+            ScenarioMix::TwoObstacles
+        } else if u < cfg.two_obstacles_share + cfg.never_stops_share {
+            ScenarioMix::NeverStops
+        } else {
+            ScenarioMix::Paper
+        }
+    } else {
+        ScenarioMix::Paper
+    };
+    Ok((mix, random_scenario_of(cfg, env, mix, rng)?))
 }
 
 /// Scenario `index` of an evaluation in the coordinator, as the TOML of a scenario file (for
@@ -673,6 +721,47 @@ mod tests {
         };
         let e = random_scenario(&bad, &env, &mut rng).unwrap_err();
         assert!(e.to_string().contains("deploy.low_share"), "{e}");
+    }
+
+    #[test]
+    fn rollout_mixes_follow_their_shares_and_without_them_the_stream_is_unchanged() {
+        let env = EnvConfig::default();
+        let paper = DeployConfig::default();
+        let mixed = DeployConfig {
+            two_obstacles_share: 0.35,
+            never_stops_share: 0.25,
+            ..DeployConfig::default()
+        };
+        // Without shares, a rollout's scenario is the paper's, drawn as `random_scenario` draws.
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(9), ChaCha8Rng::seed_from_u64(9));
+        for _ in 0..5 {
+            let (mix, s) = rollout_scenario(&paper, &env, &mut a).unwrap();
+            assert_eq!(mix, ScenarioMix::Paper);
+            assert_eq!(s, random_scenario(&paper, &env, &mut b).unwrap());
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(10);
+        let mut count = [0usize; 3];
+        for _ in 0..400 {
+            let (mix, s) = rollout_scenario(&mixed, &env, &mut rng).unwrap();
+            let k = match mix {
+                ScenarioMix::Paper => 0,
+                ScenarioMix::TwoObstacles => 1,
+                ScenarioMix::NeverStops => 2,
+            };
+            count[k] += 1;
+            assert_eq!(s.obstacles.len(), if k == 1 { 2 } else { 1 });
+        }
+        // 160, 140 and 100 expected; a binomial's spread is about 10.
+        for (n, expected) in count.iter().zip([160.0, 140.0, 100.0]) {
+            assert!((*n as f64 - expected).abs() < 45.0, "{count:?}");
+        }
+        let bad = DeployConfig {
+            two_obstacles_share: 0.7,
+            never_stops_share: 0.5,
+            ..DeployConfig::default()
+        };
+        let e = rollout_scenario(&bad, &env, &mut rng).unwrap_err();
+        assert!(e.to_string().contains("deploy.never_stops_share"), "{e}");
     }
 
     #[test]

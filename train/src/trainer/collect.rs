@@ -138,11 +138,11 @@ impl Trainer {
     /// states go to the deployment buffer. Returns the log line.
     pub(super) fn deploy_rollout(&mut self) -> Option<String> {
         let teacher = self.teacher.as_ref()?.detour().clone();
-        let scenario = match random_scenario(&self.cfg.deploy, &self.cfg.env, &mut self.deploy_rng)
-        {
-            Ok(s) => s,
-            Err(e) => return Some(format!("deploy rollout failed: {e}")),
-        };
+        let (mix, scenario) =
+            match rollout_scenario(&self.cfg.deploy, &self.cfg.env, &mut self.deploy_rng) {
+                Ok(s) => s,
+                Err(e) => return Some(format!("deploy rollout failed: {e}")),
+            };
         let result = rollout(
             &scenario,
             self.weights(),
@@ -171,8 +171,9 @@ impl Trainer {
         self.deploy_rollouts += 1;
         let contacts: u64 = summary.collisions.values().sum();
         Some(format!(
-            "deploy rollout {}: {} labelled states ({} held) | contact periods {} | goal {} | final error {:.2} m",
+            "deploy rollout {} ({}): {} labelled states ({} held) | contact periods {} | goal {} | final error {:.2} m",
             self.deploy_rollouts,
+            mix.name(),
             labels.len(),
             self.deploy_replay.len(),
             contacts,

@@ -20,7 +20,7 @@ use rand_distr::StandardNormal;
 use crate::averaging::{Averager, WeightAverage};
 use crate::config::TrainConfig;
 use crate::demonstrator::{Demonstrator, lerp, unit_action};
-use crate::deploy::{random_scenario, rollout};
+use crate::deploy::{rollout, rollout_scenario};
 use crate::env::{Env, EpisodeStats};
 use crate::error::TrainError;
 use crate::eval::{BatchPolicy, EvalReport, PolicyController, evaluate};
