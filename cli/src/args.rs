@@ -9,7 +9,7 @@ use cdpr::learn::{self, DEFAULT_MODEL, EvalController};
 use cdpr_coordinator::ControllerKind;
 use cdpr_coordinator::avoidance::AvoidanceController;
 use cdpr_net::{Clock, Switch};
-use cdpr_policy::SacController;
+use cdpr_policy::SacPolicy;
 use cdpr_proto::scenario::Scenario;
 use cdpr_teacher::Detour;
 use clap::{Parser, Subcommand, ValueEnum};
@@ -64,6 +64,7 @@ impl ControllerArg {
         scenario: &Scenario,
         model: &Path,
         detour: Option<&Path>,
+        recovery: Switch,
     ) -> Result<Option<Box<dyn AvoidanceController>>> {
         Ok(match self {
             ControllerArg::Ttc => cdpr_closed_loop::avoidance(ControllerKind::Ttc, scenario),
@@ -72,10 +73,11 @@ impl ControllerArg {
                 learn::detour_config(detour)?,
                 &scenario.params.robot,
             ))),
-            ControllerArg::Sac => Some(Box::new(SacController::load(
-                model,
-                scenario.params.robot.v_max_mps,
-            )?)),
+            ControllerArg::Sac => Some(cdpr_policy::sac_avoidance(
+                SacPolicy::load(model)?,
+                scenario,
+                recovery.is_on(),
+            )),
         })
     }
 }
@@ -150,6 +152,11 @@ pub enum Command {
         /// the distributed coordinator.
         #[arg(long, value_enum, default_value_t = Switch::On)]
         shield: Switch,
+        /// For `--controller sac`: the stall recovery (`cdpr_coordinator::recovery`), the
+        /// policy's teacher driving where the policy makes no progress (`off`: the policy's own
+        /// figure).
+        #[arg(long, value_enum, default_value_t = Switch::On)]
+        recovery: Switch,
         /// For `--controller apf` or `detour` in process: the obstacle in the avoidance
         /// controller's state led this far ahead at its estimated velocity, s, as a policy
         /// trained with that lead sees it (a policy's lead is the one in its file).
@@ -367,6 +374,11 @@ pub enum Command {
         /// the policy's actions in the training episodes without.
         #[arg(long, value_enum, default_value_t = Switch::On)]
         shield: Switch,
+        /// With `--in-coordinator`, for `sac`: the stall recovery (`cdpr_coordinator::recovery`),
+        /// the policy's teacher driving where the policy makes no progress (`off`: the policy's
+        /// own figure).
+        #[arg(long, value_enum, default_value_t = Switch::On)]
+        recovery: Switch,
         /// Scenarios run at once with `--in-coordinator` (default: the machine's cores).
         #[arg(long)]
         threads: Option<usize>,

@@ -130,6 +130,8 @@ pub struct Launch<'a> {
     pub trace: bool,
     /// The coordinator's safety shield.
     pub shield: cdpr_net::Switch,
+    /// The coordinator's stall recovery for `sac` (`cdpr_coordinator::recovery`).
+    pub recovery: cdpr_net::Switch,
     /// Mutual TLS and access control with the certificates in this directory (`cdpr certs`);
     /// `None`: plain TCP.
     pub secure: Option<&'a Path>,
@@ -155,6 +157,7 @@ impl<'a> Launch<'a> {
             model: Path::new(crate::learn::DEFAULT_MODEL),
             trace: false,
             shield: cdpr_net::Switch::On,
+            recovery: cdpr_net::Switch::On,
             secure: None,
             topology: Topology::Mesh,
             recorded: false,
@@ -359,6 +362,8 @@ fn unsecured_command(
                 opts.clock.as_str(),
                 "--shield",
                 opts.shield.as_str(),
+                "--recovery",
+                opts.recovery.as_str(),
             ]);
             c.arg("--model").arg(opts.model);
             c.args(net);

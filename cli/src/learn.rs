@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use cdpr_coordinator::ControllerKind;
 use cdpr_coordinator::avoidance::{AvoidanceController, WithLead};
-use cdpr_policy::{SacController, SacPolicy};
+use cdpr_policy::SacPolicy;
 use cdpr_proto::params::Params;
 use cdpr_teacher::{Detour, DetourConfig};
 use cdpr_train::deploy::{
@@ -90,6 +90,8 @@ pub struct EvalArgs {
     /// The safety shield on the commands (in the coordinator) or on the actions (in the
     /// training episodes).
     pub shield: bool,
+    /// The stall recovery for `sac` with `--in-coordinator`.
+    pub recovery: bool,
     /// Which random scenarios with `--in-coordinator`.
     pub mix: cdpr_train::deploy::ScenarioMix,
     /// Scenarios run at once with `--in-coordinator`.
@@ -152,12 +154,13 @@ pub fn eval_in_coordinator(args: &EvalArgs) -> Result<(CoordinatorReport, Vec<Sc
     let model = args.model.clone();
     let detour = args.detour.clone();
     let controller = args.controller;
+    let recovery = args.recovery;
     let make = move |s: &cdpr_proto::scenario::Scenario| -> Option<Box<dyn AvoidanceController>> {
         let c: Option<Box<dyn AvoidanceController>> = match controller {
             EvalController::Sac => {
                 let p = SacPolicy::from_bytes(&model_bytes, &model)
                     .expect("the same bytes were loaded and checked above");
-                Some(Box::new(SacController::new(p, s.params.robot.v_max_mps)))
+                Some(cdpr_policy::sac_avoidance(p, s, recovery))
             }
             EvalController::Apf => cdpr_closed_loop::avoidance(ControllerKind::Apf, s),
             EvalController::Ttc => None,
@@ -286,6 +289,7 @@ mod tests {
             nominal: false,
             obstacle_lead_s: lead,
             shield: true,
+            recovery: true,
             mix: cdpr_train::deploy::ScenarioMix::Paper,
             threads: 1,
             progress: false,
@@ -319,6 +323,7 @@ mod tests {
             nominal: false,
             obstacle_lead_s: Some(lead),
             shield: true,
+            recovery: true,
             mix: cdpr_train::deploy::ScenarioMix::Paper,
             threads: 1,
             progress: false,

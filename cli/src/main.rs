@@ -92,6 +92,7 @@ fn main() -> Result<()> {
             model,
             detour_config,
             shield,
+            recovery,
             obstacle_lead_s,
             summary,
             plot,
@@ -112,6 +113,7 @@ fn main() -> Result<()> {
                     clock,
                     controller,
                     shield,
+                    recovery,
                     &model,
                     summary.as_deref(),
                     plot.as_deref(),
@@ -131,7 +133,7 @@ fn main() -> Result<()> {
             let scenario = Scenario::from_file(&scenario_path)?;
             let keep_trace = plot.is_some() || trace.is_some();
             let mut avoidance =
-                controller.avoidance(&scenario, &model, detour_config.as_deref())?;
+                controller.avoidance(&scenario, &model, detour_config.as_deref(), recovery)?;
             if let Some(lead) = obstacle_lead_s {
                 avoidance = Some(learn::led_avoidance(
                     avoidance,
@@ -212,6 +214,7 @@ fn main() -> Result<()> {
                 Clock::Realtime,
                 ControllerArg::Sac,
                 Switch::On,
+                Switch::On,
                 Path::new(DEFAULT_MODEL),
                 None,
                 Some(&plot),
@@ -277,6 +280,7 @@ fn main() -> Result<()> {
             in_coordinator,
             mix,
             shield,
+            recovery,
             threads,
             failures,
             per_episode,
@@ -297,6 +301,7 @@ fn main() -> Result<()> {
                 nominal,
                 obstacle_lead_s,
                 shield: shield.is_on(),
+                recovery: recovery.is_on(),
                 mix: mix.mix(),
                 threads: threads
                     .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
@@ -456,7 +461,7 @@ fn main() -> Result<()> {
                 .or_else(|| run.info.model.as_ref().map(PathBuf::from))
                 .unwrap_or_else(|| PathBuf::from(DEFAULT_MODEL));
             let shield = shield.map_or(run.info.shield.unwrap_or(true), |s| s.is_on());
-            let avoidance = controller.avoidance(&scenario, &model, None)?;
+            let avoidance = controller.avoidance(&scenario, &model, None, Switch::On)?;
             let mut file = per_period
                 .as_deref()
                 .map(|p| {
@@ -600,6 +605,7 @@ fn run_chaos(
             model,
             trace: false,
             shield,
+            recovery: Switch::On,
             secure: certs.as_deref(),
             topology: launch::Topology::Mesh,
             recorded: record.is_some(),
@@ -625,6 +631,7 @@ fn run_distributed(
     clock: Clock,
     controller: ControllerArg,
     shield: Switch,
+    recovery: Switch,
     model: &Path,
     summary_path: Option<&Path>,
     plot: Option<&Path>,
@@ -677,6 +684,7 @@ fn run_distributed(
             model,
             trace: plot.is_some() || trace_path.is_some(),
             shield,
+            recovery,
             secure: certs.as_deref(),
             topology,
             recorded: recording.view.is_some(),

@@ -61,6 +61,7 @@ fn run_writes_summary_plot_trace_and_telemetry() {
         "shield_infeasible_periods",
         "shield_max_correction_mps",
         "shield_mean_correction_mps",
+        "recovery_periods",
     ] {
         assert!(summary.get(key).is_some(), "summary lacks {key}");
     }

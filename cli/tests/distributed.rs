@@ -105,7 +105,8 @@ fn lockstep_runs_equal_in_process_runs_and_avoid_the_papers_obstacles() {
 /// The learned-policy path (ONNX file -> tract -> SacController -> fusion) behaves the same in
 /// the coordinator node as in process. The policy is a seeded, untrained network exported the
 /// way `cdpr train` exports, with the obstacle led as the committed policy's: what is checked is
-/// the plumbing (the lead included: the obstacle moves in first), not the avoidance.
+/// the plumbing (the lead and the stall recovery included: the obstacle moves in first), not the
+/// avoidance.
 #[test]
 fn a_learned_policy_runs_the_same_in_lockstep_and_in_process() {
     let _one = one_at_a_time();
@@ -119,12 +120,15 @@ fn a_learned_policy_runs_the_same_in_lockstep_and_in_process() {
     let m = model.to_string_lossy().to_string();
     let (dist, dist_trace) = distributed_with(&path, "sac", &["--model", &m]);
     let scenario = Scenario::from_file(&path).unwrap();
-    let c = cdpr_policy::SacController::load(&model, 0.2).unwrap();
-    assert_eq!(c.policy().obstacle_lead_s(), 0.5);
-    let local = cdpr_closed_loop::run_with(&scenario, Some(Box::new(c)), true, |_| {}).unwrap();
+    let policy = cdpr_policy::SacPolicy::load(&model).unwrap();
+    assert_eq!(policy.obstacle_lead_s(), 0.5);
+    // As the node runs it by default: with the stall recovery.
+    let c = cdpr_policy::sac_avoidance(policy, &scenario, true);
+    let local = cdpr_closed_loop::run_with(&scenario, Some(c), true, |_| {}).unwrap();
     std::fs::remove_file(&model).ok();
     assert_eq!(dist.controller, "sac");
     assert_eq!(dist.collisions, local.summary.collisions);
+    assert_eq!(dist.recovery_periods, local.summary.recovery_periods);
     let worst = largest_mp_difference(&dist_trace, local.recorder.trace().unwrap());
     eprintln!("sac: lockstep vs in-process, largest MP difference {worst:e} m");
     assert!(worst < 0.01, "MP tracks differ by {worst} m");

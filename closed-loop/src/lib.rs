@@ -176,6 +176,7 @@ pub fn run_observed(
                     infeasible: out.shield.status == ShieldStatus::Infeasible,
                     correction_mps: out.shield.max_correction_mps,
                 },
+                recovering: out.recovering,
             }
         },
         keep_trace,

@@ -18,7 +18,7 @@ use cdpr_coordinator::Coordinator;
 use cdpr_coordinator::avoidance::AvoidanceController;
 use cdpr_coordinator::watch::{BaseWatch, DEFAULT_SILENCE_S};
 use cdpr_net::NetConfig;
-use cdpr_policy::SacController;
+use cdpr_policy::SacPolicy;
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::brake::formation_speed_mps;
 use cdpr_proto::keys::Role;
@@ -54,6 +54,10 @@ struct Cli {
     /// The safety shield on the fused command (`cdpr_coordinator::shield`).
     #[arg(long, value_enum, default_value_t = cdpr_net::Switch::On)]
     shield: cdpr_net::Switch,
+    /// For `--controller sac`: the stall recovery (`cdpr_coordinator::recovery`), the policy's
+    /// teacher driving where the policy makes no progress.
+    #[arg(long, value_enum, default_value_t = cdpr_net::Switch::On)]
+    recovery: cdpr_net::Switch,
 }
 
 /// The coordinator's state handling: states arrive in a Zenoh callback (the cycle runs and the
@@ -174,6 +178,7 @@ impl Node {
                     shield: "holding".into(),
                     ttc_status: "holding".into(),
                     holding: Some(why),
+                    recovery: false,
                     cycle_us: 0.0,
                 },
             )
@@ -230,10 +235,11 @@ async fn run(cli: Cli) -> Result<()> {
         "detour" => {
             cdpr_teacher::classical_avoidance(ControllerKind::Detour, &scenario.params.robot)
         }
-        "sac" => Some(Box::new(SacController::load(
-            &cli.model,
-            scenario.params.robot.v_max_mps,
-        )?)),
+        "sac" => Some(cdpr_policy::sac_avoidance(
+            SacPolicy::load(&cli.model)?,
+            &scenario,
+            cli.recovery.is_on(),
+        )),
         other => bail!("--controller {other:?}: expected ttc, apf, detour or sac"),
     };
     let net = cli.net.apply(NetConfig::default())?;

@@ -53,6 +53,14 @@ pub trait AvoidanceController: Send {
     fn over_choice(&self) -> Option<OverConfig> {
         None
     }
+    /// Whether a fallback drives in place of the controller this period (a stall recovered
+    /// from: [`crate::recovery`]).
+    fn recovering(&self) -> bool {
+        false
+    }
+    /// Where the run stands this period (the coordinator tells it before [`Self::act`]); for a
+    /// progress watch ([`crate::recovery`]). Ignored by default.
+    fn headway(&mut self, _headway: &crate::recovery::Headway) {}
 }
 
 /// Any avoidance controller seeing the obstacle led `lead_s` ahead of its measured motion
@@ -90,6 +98,12 @@ impl AvoidanceController for WithLead {
     }
     fn over_choice(&self) -> Option<OverConfig> {
         self.inner.over_choice()
+    }
+    fn recovering(&self) -> bool {
+        self.inner.recovering()
+    }
+    fn headway(&mut self, headway: &crate::recovery::Headway) {
+        self.inner.headway(headway)
     }
 }
 

@@ -29,6 +29,7 @@ use glam::DVec2;
 
 use crate::avoidance::{AvoidanceController, to_action};
 use crate::fusion;
+use crate::recovery::Headway;
 use crate::shield::{MovingObstacle, Shield, ShieldOutput};
 use crate::target::{Target, TargetConfig, TargetTracker};
 use crate::ttc::{Ttc, TtcConfig, TtcOutput, TtcStatus};
@@ -55,6 +56,8 @@ pub struct CycleOutput {
     pub ttc: TtcOutput,
     /// Avoidance controller output, m/s (zero without one).
     pub v_oac: [DVec2; NUM_BASES],
+    /// A fallback drove in place of the avoidance controller ([`crate::recovery`]).
+    pub recovering: bool,
     /// Wall time of the whole period (target, TTC, OAC, fusion), us.
     pub cycle_us: f64,
 }
@@ -75,6 +78,7 @@ impl CycleOutput {
             shield: self.shield.status.name().to_string(),
             ttc_status: format!("{:?}", self.ttc.status).to_lowercase(),
             holding: None,
+            recovery: self.recovering,
             cycle_us: self.cycle_us,
         }
     }
@@ -276,6 +280,11 @@ impl Coordinator {
         let ttc = self.ttc.step(target.p, &snap.bases, snap.mp);
         let v_oac = match &mut self.avoidance {
             Some(oac) => {
+                oac.headway(&Headway {
+                    s_mp_m: target.s_mp_m,
+                    remaining_m: (self.target.path().length_m() - target.s_mp_m).max(0.0),
+                    alpha,
+                });
                 let v = oac.act(&state);
                 self.prev_action = to_action(&v);
                 v
@@ -304,6 +313,7 @@ impl Coordinator {
             alpha,
             ttc,
             v_oac,
+            recovering: self.avoidance.as_ref().is_some_and(|a| a.recovering()),
             cycle_us: start.elapsed().as_secs_f64() * 1e6,
         }
     }

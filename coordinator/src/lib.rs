@@ -7,6 +7,7 @@
 //! - [`target`]: the target along the trajectory, and the target reset of Section III-A.
 //! - [`avoidance`]: the controller interface and the artificial potential field.
 //! - [`fusion`]: eq. 13-14.
+//! - [`recovery`]: a fallback avoidance controller for the primary one's stalls.
 //! - [`shield`]: the safety filter every command goes through (a control barrier function QP).
 //! - [`coordinator`]: one control period, all of the above.
 //! - [`watch`]: when the node holds the formation still (a base silent or stopped).
@@ -18,6 +19,7 @@
 pub mod avoidance;
 pub mod coordinator;
 pub mod fusion;
+pub mod recovery;
 pub mod shield;
 pub mod target;
 pub mod ttc;

@@ -18,5 +18,6 @@ pub mod weights;
 pub use onnx::OnnxError;
 pub use runtime::{
     BUILTIN_POLICY, DEFAULT_POLICY_PATH, PolicyError, SacController, SacPolicy, read_policy,
+    sac_avoidance,
 };
 pub use weights::{ATTENTION_GAIN, Dense, Normaliser, PolicyWeights, SoupError, WeightsError};

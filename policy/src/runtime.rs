@@ -305,6 +305,31 @@ fn rows(out: TractResult<TVec<TValue>>) -> Result<Vec<[f32; ACTION_DIM]>, Policy
         .collect())
 }
 
+/// The learned policy as the coordinator's avoidance controller for `scenario`, with the stall
+/// recovery (`cdpr_coordinator::recovery`) where `recovery` is on: the fallback is the teacher
+/// the policy was trained with (its file's `imitation.detour`; a file without one gets the
+/// default teacher, told the choice of passing over where the policy was trained with it).
+pub fn sac_avoidance(
+    policy: SacPolicy,
+    scenario: &cdpr_proto::scenario::Scenario,
+    recovery: bool,
+) -> Box<dyn AvoidanceController> {
+    let robot = &scenario.params.robot;
+    let teacher = policy
+        .training_config()
+        .and_then(cdpr_teacher::teacher_of)
+        .unwrap_or_else(|| cdpr_teacher::DetourConfig {
+            over_told: policy.over_choice().is_some(),
+            ..Default::default()
+        });
+    let sac = Box::new(SacController::new(policy, robot.v_max_mps));
+    if recovery {
+        cdpr_teacher::with_recovery(sac, teacher, robot, scenario.params.sim.control_period_s)
+    } else {
+        sac
+    }
+}
+
 /// The learned policy behind the coordinator's avoidance interface. It decides every
 /// `decision_periods` calls (as trained) and holds its velocities in between; a failed inference
 /// or a non-finite output gives zero velocity for that decision (never garbage) and is counted.

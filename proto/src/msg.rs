@@ -328,6 +328,9 @@ pub struct Telemetry {
     pub ttc_status: String,
     /// Why the coordinator holds still, if it does.
     pub holding: Option<String>,
+    /// The stall recovery's fallback drove in place of the avoidance controller.
+    #[serde(default)]
+    pub recovery: bool,
     /// Compute time of the period, us.
     pub cycle_us: f64,
 }

@@ -78,6 +78,7 @@ fn telemetry(seq: u64) -> Telemetry {
         shield: "pass".into(),
         ttc_status: "solved".into(),
         holding: None,
+        recovery: false,
         cycle_us: 900.0,
     }
 }

@@ -317,6 +317,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                         && let Ok(t) = cdpr_proto::msg::Telemetry::from_json(&s.payload().to_bytes())
                     {
                         rec.ttc_infeasible_periods += (t.ttc_status == "infeasible") as u64;
+                        rec.recovery_periods += t.recovery as u64;
                         rec.record_shield(&cdpr_sim::run::ShieldReport {
                             acted: t.shield == "corrected" || t.shield == "infeasible",
                             infeasible: t.shield == "infeasible",

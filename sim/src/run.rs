@@ -69,6 +69,10 @@ pub struct Summary {
     /// Mean over the periods the shield acted of its largest per-base correction, m/s.
     #[serde(default)]
     pub shield_mean_correction_mps: f64,
+    /// Control periods in which the stall recovery's fallback drove in place of the avoidance
+    /// controller.
+    #[serde(default)]
+    pub recovery_periods: u64,
 }
 
 /// What the safety shield did in one period, as the recorder counts it.
@@ -118,6 +122,8 @@ pub struct Recorder {
     periods: u64,
     /// Periods in which the tracking controller reported no feasible step.
     pub ttc_infeasible_periods: u64,
+    /// Periods in which the stall recovery's fallback drove.
+    pub recovery_periods: u64,
     shield_active: u64,
     shield_infeasible: u64,
     shield_max_correction: f64,
@@ -141,6 +147,7 @@ impl Recorder {
             min_height: f64::INFINITY,
             periods: 0,
             ttc_infeasible_periods: 0,
+            recovery_periods: 0,
             shield_active: 0,
             shield_infeasible: 0,
             shield_max_correction: 0.0,
@@ -229,6 +236,7 @@ impl Recorder {
             min_mp_height_m: self.min_height,
             ttc_infeasible_periods: self.ttc_infeasible_periods,
             shield_active_periods: self.shield_active,
+            recovery_periods: self.recovery_periods,
             shield_infeasible_periods: self.shield_infeasible,
             shield_max_correction_mps: self.shield_max_correction,
             shield_mean_correction_mps: if self.shield_active > 0 {
@@ -275,6 +283,7 @@ impl FormationFollower {
             target: self.target(t_s),
             ttc_infeasible: false,
             shield: ShieldReport::default(),
+            recovering: false,
         }
     }
 
@@ -316,6 +325,8 @@ pub struct Control {
     pub ttc_infeasible: bool,
     /// What its safety shield did.
     pub shield: ShieldReport,
+    /// Whether its stall recovery's fallback drove.
+    pub recovering: bool,
 }
 
 /// Runs a scenario in process: each period the controller sees the motion-capture snapshot and
@@ -344,6 +355,7 @@ where
         collisions += rep.collisions.is_some_and(|c| c.any_contact()) as u64;
         rec.ttc_infeasible_periods += control.ttc_infeasible as u64;
         rec.record_shield(&control.shield);
+        rec.recovery_periods += control.recovering as u64;
         rec.record(&world, &rep, target);
         if (k + 1) % per_second == 0 || k + 1 == periods {
             progress(&Progress {

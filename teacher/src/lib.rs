@@ -44,6 +44,7 @@ mod over;
 
 use cdpr_coordinator::ControllerKind;
 use cdpr_coordinator::avoidance::{Apf, ApfConfig, AvoidanceController};
+use cdpr_coordinator::recovery::{RecoveryConfig, WithRecovery};
 use cdpr_oac::OacState;
 use cdpr_oac::over::OverConfig;
 use cdpr_proto::NUM_BASES;
@@ -96,6 +97,30 @@ pub fn classical_avoidance(
     }
 }
 
+/// The teacher a policy was trained with, from its training configuration (the ONNX file's
+/// `cdpr.training_config`, JSON): its `imitation.detour`. `None` where it has none or that does
+/// not parse as a [`DetourConfig`].
+pub fn teacher_of(training_config_json: &str) -> Option<DetourConfig> {
+    let v: serde_json::Value = serde_json::from_str(training_config_json).ok()?;
+    serde_json::from_value(v.get("imitation")?.get("detour")?.clone()).ok()
+}
+
+/// `primary` with the stall recovery of `cdpr_coordinator::recovery`, this teacher its
+/// fallback; the coordinator calls it once every `period_s`.
+pub fn with_recovery(
+    primary: Box<dyn AvoidanceController>,
+    teacher: DetourConfig,
+    robot: &RobotParams,
+    period_s: f64,
+) -> Box<dyn AvoidanceController> {
+    Box::new(WithRecovery::new(
+        primary,
+        Box::new(Detour::new(teacher, robot)),
+        RecoveryConfig::default(),
+        period_s,
+    ))
+}
+
 impl AvoidanceController for Detour {
     fn name(&self) -> &str {
         "detour"
@@ -120,6 +145,20 @@ mod tests {
     use super::*;
     use crate::formation::{formation_motion_mps, spreading_mps};
     use std::f64::consts::PI;
+
+    #[test]
+    fn the_teacher_of_a_training_configuration_is_its_imitation_detour() {
+        let t = teacher_of(r#"{"imitation": {"detour": {"over_told": true, "cruise_mps": 0.18}}}"#)
+            .unwrap();
+        assert!(t.over_told);
+        assert_eq!(t.cruise_mps, 0.18);
+        assert_eq!(teacher_of(r#"{"imitation": {}}"#), None);
+        assert_eq!(teacher_of("not json"), None);
+        assert_eq!(
+            teacher_of(r#"{"imitation": {"detour": {"speed": 1}}}"#),
+            None
+        );
+    }
 
     #[test]
     fn a_clear_path_goes_straight() {

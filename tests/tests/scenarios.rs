@@ -29,6 +29,7 @@ fn every_shipped_scenario_parses() {
             "high-obstacle",
             "low-obstacle",
             "pacing",
+            "stall",
             "straight",
             "two-obstacles"
         ]

@@ -4,7 +4,7 @@
 
 use cdpr_closed_loop::{avoidance, run_with_shield};
 use cdpr_coordinator::ControllerKind;
-use cdpr_policy::SacController;
+use cdpr_policy::SacPolicy;
 use cdpr_proto::scenario::Scenario;
 use cdpr_sim::run::Summary;
 
@@ -15,19 +15,22 @@ fn scenario(name: &str) -> Scenario {
     .unwrap()
 }
 
-fn with_policy(s: &Scenario, shield: bool) -> Summary {
-    let policy = SacController::load(
-        std::path::Path::new(cdpr_policy::DEFAULT_POLICY_PATH),
-        s.params.robot.v_max_mps,
-    )
-    .unwrap();
-    run_with_shield(s, Some(Box::new(policy)), shield, false, |_| {})
+/// The committed policy as the coordinator runs it by default (with the stall recovery where
+/// `recovery`), behind the shield or not.
+fn with_policy_recovering(s: &Scenario, shield: bool, recovery: bool) -> Summary {
+    let policy = SacPolicy::load(std::path::Path::new(cdpr_policy::DEFAULT_POLICY_PATH)).unwrap();
+    let avoidance = cdpr_policy::sac_avoidance(policy, s, recovery);
+    run_with_shield(s, Some(avoidance), shield, false, |_| {})
         .unwrap()
         .summary
 }
 
-/// Every shipped scenario, the policy behind the shield: no contact of any kind, the goal
-/// reached. The scenarios with several obstacles, or with one that never stops, are where the
+fn with_policy(s: &Scenario, shield: bool) -> Summary {
+    with_policy_recovering(s, shield, true)
+}
+
+/// Every shipped scenario, the policy behind the shield (with the stall recovery, as the
+/// coordinator runs it): no contact of any kind, the goal reached. The scenarios with several obstacles, or with one that never stops, are where the
 /// shield acts; it never runs out of a command there (`shield_infeasible_periods` may be
 /// non-zero where an obstacle walks in at the bases' own top speed, never a contact).
 #[test]
@@ -41,15 +44,32 @@ fn every_shipped_scenario_is_contact_free_behind_the_shield() {
         "two-obstacles",
         "pacing",
         "head-on",
+        "stall",
     ] {
         let s = with_policy(&scenario(name), true);
         assert_eq!(s.total_collisions(), 0, "{name}: {s:#?}");
         assert!(s.reached_goal, "{name}: {s:#?}");
         assert!(s.max_base_speed_mps <= 0.2 + 1e-9, "{name}: {s:#?}");
-        if ["crossing", "two-obstacles", "pacing", "head-on"].contains(&name) {
+        if ["crossing", "two-obstacles", "pacing", "head-on", "stall"].contains(&name) {
             assert!(s.shield_active_periods > 0, "{name}: {s:#?}");
         }
     }
+}
+
+/// `scenarios/stall.toml`: the committed policy stalls beside the second obstacle (no contact,
+/// the goal missed) on its own; with the stall recovery its teacher drives from the stall until
+/// the target lies beyond that obstacle, and the goal is reached without a contact.
+#[test]
+fn the_stall_recovery_takes_the_formation_past_the_obstacle_the_policy_stalls_at() {
+    let s = scenario("stall");
+    let run = |recovery: bool| with_policy_recovering(&s, true, recovery);
+    let alone = run(false);
+    assert!(!alone.reached_goal, "{alone:#?}");
+    assert_eq!(alone.recovery_periods, 0);
+    let recovered = run(true);
+    assert!(recovered.reached_goal, "{recovered:#?}");
+    assert_eq!(recovered.total_collisions(), 0, "{recovered:#?}");
+    assert!(recovered.recovery_periods > 0);
 }
 
 /// Without an obstacle the shield passes every command through: the same run, to the bit, with

@@ -497,6 +497,9 @@ pub struct ScenarioOutcome {
     /// Mean correction over the periods the shield acted, m/s.
     #[serde(default)]
     pub shield_mean_correction_mps: f64,
+    /// Periods in which the stall recovery's fallback drove.
+    #[serde(default)]
+    pub recovery_periods: u64,
 }
 
 impl ScenarioOutcome {
@@ -538,6 +541,9 @@ pub struct CoordinatorReport {
     /// Mean correction over the periods the shield acted, all scenarios, m/s.
     #[serde(default)]
     pub shield_mean_correction_mps: f64,
+    /// Scenarios in which the stall recovery's fallback drove at least once.
+    #[serde(default)]
+    pub recovery_rate: f64,
     /// Wall time, s.
     pub wall_s: f64,
 }
@@ -580,6 +586,7 @@ fn outcome_of(index: usize, scenario: &Scenario, s: &Summary) -> ScenarioOutcome
         shield_active_periods: s.shield_active_periods,
         shield_infeasible_periods: s.shield_infeasible_periods,
         shield_mean_correction_mps: s.shield_mean_correction_mps,
+        recovery_periods: s.recovery_periods,
     }
 }
 
@@ -671,6 +678,7 @@ pub fn evaluate_in_coordinator(
         } else {
             0.0
         },
+        recovery_rate: rate(&|o| o.recovery_periods > 0),
         wall_s: start.elapsed().as_secs_f64(),
     };
     Ok((report, out))

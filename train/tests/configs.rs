@@ -28,8 +28,9 @@ fn tomls(dir: &str, prefix: &str) -> Vec<std::path::PathBuf> {
 #[test]
 fn every_recipe_of_the_shipped_models_parses_and_validates() {
     let files = tomls("models/recipe", "");
-    // 15 phases, 6 fine-tunes of the first soup, 4 members of the committed one.
-    assert_eq!(files.len(), 25, "{files:?}");
+    // 15 phases, 6 fine-tunes of the first soup, 4 members of the committed one, and the
+    // multi-obstacle fine-tune (an experiment: docs/LEARNING.md, "What we tried").
+    assert_eq!(files.len(), 26, "{files:?}");
     for p in files {
         let cfg = read_config(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         cfg.validate()

@@ -80,7 +80,7 @@ fn a_short_two_stage_run_imitates_trains_switches_and_resumes() {
     assert!(
         lines
             .iter()
-            .any(|l| l.starts_with("deploy rollout 1:") && !l.contains(" 0 labelled")),
+            .any(|l| l.starts_with("deploy rollout 1 (paper):") && !l.contains(" 0 labelled")),
         "{lines:?}"
     );
     assert!(lines.iter().any(|l| l.starts_with("stage")), "{lines:?}");
