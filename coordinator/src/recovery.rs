@@ -78,8 +78,10 @@ pub struct Headway {
 pub struct StallWatch {
     config: RecoveryConfig,
     period_s: f64,
-    /// Time since the last progress (or new target), s.
-    since_progress_s: f64,
+    /// The window in periods.
+    window_periods: u64,
+    /// Periods since the last progress (or new target).
+    still_periods: u64,
     /// The distance to the target then, m: progress is measured from it.
     anchor_m: f64,
     /// The MP's projection on the path then, m.
@@ -105,9 +107,10 @@ impl StallWatch {
     /// A watch called once every `period_s`.
     pub fn new(config: RecoveryConfig, period_s: f64) -> Self {
         Self {
+            window_periods: (config.window_s / period_s).round().max(1.0) as u64,
             config,
             period_s,
-            since_progress_s: 0.0,
+            still_periods: 0,
             anchor_m: f64::INFINITY,
             anchor_s_m: f64::NEG_INFINITY,
             last_target: None,
@@ -116,10 +119,7 @@ impl StallWatch {
 
     /// Starts again (new run).
     pub fn reset(&mut self) {
-        self.since_progress_s = 0.0;
-        self.anchor_m = f64::INFINITY;
-        self.anchor_s_m = f64::NEG_INFINITY;
-        self.last_target = None;
+        *self = Self::new(self.config.clone(), self.period_s);
     }
 
     /// One period: the target as the avoidance controller sees it (F_M), and where the run
@@ -131,7 +131,7 @@ impl StallWatch {
         self.last_target = Some(target);
         let d = target.length();
         let restart = |w: &mut Self| {
-            w.since_progress_s = 0.0;
+            w.still_periods = 0;
             w.anchor_m = d;
             w.anchor_s_m = headway.s_mp_m;
         };
@@ -149,9 +149,8 @@ impl StallWatch {
                 Watch::Moving
             };
         }
-        self.since_progress_s += self.period_s;
-        // (A sum of periods: the last one may fall a rounding error short of the window.)
-        if self.since_progress_s >= self.config.window_s - 1e-9 {
+        self.still_periods += 1;
+        if self.still_periods >= self.window_periods {
             Watch::Stalled
         } else {
             Watch::Moving
