@@ -551,6 +551,12 @@ pub fn summary_of_trace(scenario: &Scenario, trace: &[TracePoint], mode: &str) -
         max_cross_track_m: cross.iter().copied().fold(0.0, f64::max),
         final_error_m,
         reached_goal: final_error_m < cdpr_sim::run::GOAL_TOLERANCE_M,
+        time_to_goal_s: trace
+            .iter()
+            .find(|p| {
+                (p.mp.truncate() - path.end().truncate()).length() < cdpr_sim::run::GOAL_TOLERANCE_M
+            })
+            .map(|p| p.t_s - trace.first().map_or(0.0, |f| f.t_s)),
         max_base_speed_mps: 0.0,
         mp_passed_over_obstacle: false,
         slack_cable_periods: 0,

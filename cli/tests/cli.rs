@@ -53,6 +53,7 @@ fn run_writes_summary_plot_trace_and_telemetry() {
         "max_cross_track_m",
         "final_error_m",
         "reached_goal",
+        "time_to_goal_s",
         "max_base_speed_mps",
         "mp_passed_over_obstacle",
         "slack_cable_periods",

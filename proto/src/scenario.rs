@@ -148,6 +148,15 @@ impl ObstacleSpec {
     pub fn stops_at_s(&self) -> f64 {
         self.path.last().map_or(0.0, |p| p.t_s)
     }
+
+    /// The fastest it moves along its path, m/s (0 for one that stands).
+    pub fn top_speed_mps(&self) -> f64 {
+        self.path
+            .windows(2)
+            .filter(|w| w[1].t_s > w[0].t_s)
+            .map(|w| (DVec2::from(w[1].xy) - DVec2::from(w[0].xy)).length() / (w[1].t_s - w[0].t_s))
+            .fold(0.0, f64::max)
+    }
 }
 
 impl Scenario {
@@ -331,6 +340,8 @@ path = [{ t_s = 0.0, xy = [1.5, 1.2] }, { t_s = 8.0, xy = [1.5, 0.0] }]
         assert_eq!(o.position_at(-1.0), DVec3::new(1.5, 1.2, 0.0));
         assert!((o.position_at(4.0) - DVec3::new(1.5, 0.6, 0.0)).length() < 1e-12);
         assert_eq!(o.position_at(100.0), DVec3::new(1.5, 0.0, 0.0));
+        // 1.2 m in 8 s.
+        assert!((o.top_speed_mps() - 0.15).abs() < 1e-12);
         let b = s.initial_bases();
         assert!((b[0] - DVec3::new(0.205_061, 0.205_061, 0.0)).length() < 1e-5);
     }

@@ -45,6 +45,10 @@ pub struct Summary {
     pub final_error_m: f64,
     /// `final_error_m` below [`GOAL_TOLERANCE_M`].
     pub reached_goal: bool,
+    /// When the MP first came within [`GOAL_TOLERANCE_M`] of the last waypoint, s (`null`:
+    /// never).
+    #[serde(default)]
+    pub time_to_goal_s: Option<f64>,
     /// Largest applied base speed, m/s.
     pub max_base_speed_mps: f64,
     /// Whether the MP's horizontal track crossed an obstacle's footprint.
@@ -120,6 +124,7 @@ pub struct Recorder {
     max_stretch: f64,
     min_height: f64,
     periods: u64,
+    at_goal_s: Option<f64>,
     /// Periods in which the tracking controller reported no feasible step.
     pub ttc_infeasible_periods: u64,
     /// Periods in which the stall recovery's fallback drove.
@@ -146,6 +151,7 @@ impl Recorder {
             max_stretch: f64::NEG_INFINITY,
             min_height: f64::INFINITY,
             periods: 0,
+            at_goal_s: None,
             ttc_infeasible_periods: 0,
             recovery_periods: 0,
             shield_active: 0,
@@ -189,6 +195,11 @@ impl Recorder {
             self.max_stretch = self.max_stretch.max(-s);
         }
         self.min_height = self.min_height.min(mp.z);
+        if self.at_goal_s.is_none()
+            && (mp.truncate() - self.path.end().truncate()).length() < GOAL_TOLERANCE_M
+        {
+            self.at_goal_s = Some(world.time_s());
+        }
         if let Some(t) = &mut self.trace {
             t.push(TracePoint {
                 t_s: world.time_s(),
@@ -229,6 +240,7 @@ impl Recorder {
             max_cross_track_m: self.max_cross,
             final_error_m,
             reached_goal: final_error_m < GOAL_TOLERANCE_M,
+            time_to_goal_s: self.at_goal_s,
             max_base_speed_mps: self.max_speed,
             mp_passed_over_obstacle: self.passed_over,
             slack_cable_periods: self.slack_periods,

@@ -204,6 +204,26 @@ fn sac_avoids_random_obstacles_inside_the_coordinator() {
     };
     let (report, each) = evaluate_in_coordinator("sac", &sac, &eval, |_, _| {}).unwrap();
     assert!(report.success_rate >= 0.9, "{report:#?} {each:#?}");
+    // The report's contacts per kind and time to the goal agree with the scenarios'.
+    assert_eq!(report.collision_rate_by_kind.len(), 5, "{report:#?}");
+    for (kind, rate) in &report.collision_rate_by_kind {
+        let with = each
+            .iter()
+            .filter(|o| o.contact_periods_by_kind[kind] > 0)
+            .count();
+        assert_eq!(*rate, with as f64 / each.len() as f64, "{kind}");
+    }
+    let reached: Vec<f64> = each.iter().filter_map(|o| o.time_to_goal_s).collect();
+    assert_eq!(
+        reached.len(),
+        each.iter().filter(|o| o.reached_goal).count()
+    );
+    let mean = report
+        .mean_time_to_goal_s
+        .expect("scenarios reached the goal");
+    assert!((mean - reached.iter().sum::<f64>() / reached.len() as f64).abs() < 1e-9);
+    // The paper's path is 3 m at 0.06 m/s: no MP gets there in under 50 s.
+    assert!(reached.iter().all(|&t| t > 45.0), "{reached:?}");
     let apf =
         |s: &cdpr_proto::scenario::Scenario| cdpr_closed_loop::avoidance(ControllerKind::Apf, s);
     let (apf, _) = evaluate_in_coordinator("apf", &apf, &eval, |_, _| {}).unwrap();

@@ -11,6 +11,7 @@
 //! states teach it what the teacher would do there.
 
 use cdpr_oac::over::OverConfig;
+use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
 use cdpr_closed_loop::run_with_shield;
@@ -480,14 +481,24 @@ pub struct ScenarioOutcome {
     pub obstacle_height_m: f64,
     /// When it stops, s (0: it stands from the start).
     pub obstacle_stops_at_s: f64,
+    /// The fastest it moves, m/s (0: it stands).
+    #[serde(default)]
+    pub obstacle_speed_mps: f64,
     /// Control periods with a contact of any kind.
     pub contact_periods: u64,
+    /// Control periods with a contact, per kind (`cdpr_sim::collision::CollisionKind`'s
+    /// names).
+    #[serde(default)]
+    pub contact_periods_by_kind: BTreeMap<String, u64>,
     /// The MP ended within the goal tolerance of the path's end.
     pub reached_goal: bool,
     /// The MP's track crossed an obstacle's footprint.
     pub passed_over: bool,
     /// Distance of the MP to the path's end at the end, m.
     pub final_error_m: f64,
+    /// When the MP first came within the goal tolerance of the path's end, s (`null`: never).
+    #[serde(default)]
+    pub time_to_goal_s: Option<f64>,
     /// Periods in which the shield changed the command.
     #[serde(default)]
     pub shield_active_periods: u64,
@@ -528,8 +539,14 @@ pub struct CoordinatorReport {
     pub success_rate: f64,
     /// Scenarios with a contact of any kind.
     pub collision_rate: f64,
+    /// Scenarios with a contact of each kind (`cdpr_sim::collision::CollisionKind`'s names).
+    #[serde(default)]
+    pub collision_rate_by_kind: BTreeMap<String, f64>,
     /// Scenarios whose MP reached the goal.
     pub reach_rate: f64,
+    /// Mean time to the goal over the scenarios that reached it, s (none reached: `null`).
+    #[serde(default)]
+    pub mean_time_to_goal_s: Option<f64>,
     /// Scenarios whose MP passed over an obstacle.
     pub passed_over_rate: f64,
     /// Scenarios in which the shield acted at least once.
@@ -579,10 +596,13 @@ fn outcome_of(index: usize, scenario: &Scenario, s: &Summary) -> ScenarioOutcome
         obstacles: scenario.obstacles.len(),
         obstacle_height_m: o.height_m,
         obstacle_stops_at_s: o.stops_at_s(),
+        obstacle_speed_mps: o.top_speed_mps(),
         contact_periods: s.collisions.values().sum(),
+        contact_periods_by_kind: s.collisions.clone(),
         reached_goal: s.reached_goal,
         passed_over: s.mp_passed_over_obstacle,
         final_error_m: s.final_error_m,
+        time_to_goal_s: s.reached_goal.then_some(s.time_to_goal_s).flatten(),
         shield_active_periods: s.shield_active_periods,
         shield_infeasible_periods: s.shield_infeasible_periods,
         shield_mean_correction_mps: s.shield_mean_correction_mps,
@@ -658,6 +678,16 @@ pub fn evaluate_in_coordinator(
     let rate =
         |f: &dyn Fn(&ScenarioOutcome) -> bool| out.iter().filter(|o| f(o)).count() as f64 / k;
     let active: u64 = out.iter().map(|o| o.shield_active_periods).sum();
+    let mut by_kind = BTreeMap::new();
+    for o in &out {
+        for (kind, &periods) in &o.contact_periods_by_kind {
+            let rate = by_kind.entry(kind.clone()).or_insert(0.0);
+            if periods > 0 {
+                *rate += 1.0 / k;
+            }
+        }
+    }
+    let to_goal: Vec<f64> = out.iter().filter_map(|o| o.time_to_goal_s).collect();
     let report = CoordinatorReport {
         controller: name.to_string(),
         shield: eval.shield,
@@ -666,7 +696,10 @@ pub fn evaluate_in_coordinator(
         seed: eval.seed,
         success_rate: rate(&|o| o.success()),
         collision_rate: rate(&|o| o.contact_periods > 0),
+        collision_rate_by_kind: by_kind,
         reach_rate: rate(&|o| o.reached_goal),
+        mean_time_to_goal_s: (!to_goal.is_empty())
+            .then(|| to_goal.iter().sum::<f64>() / to_goal.len() as f64),
         passed_over_rate: rate(&|o| o.passed_over),
         shield_active_rate: rate(&|o| o.shield_active_periods > 0),
         shield_infeasible_periods: out.iter().map(|o| o.shield_infeasible_periods).sum(),
