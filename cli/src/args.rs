@@ -379,6 +379,11 @@ pub enum Command {
         /// own figure).
         #[arg(long, value_enum, default_value_t = Switch::On)]
         recovery: Switch,
+        /// With `--in-coordinator`: the crossing gate (`cdpr_coordinator::gate`), the target
+        /// held before the lane of an obstacle moving across the path until it is out of the
+        /// way (`[params.gate]` in a scenario file for `cdpr run`).
+        #[arg(long, value_enum, default_value_t = Switch::On)]
+        gate: Switch,
         /// Scenarios run at once with `--in-coordinator` (default: the machine's cores).
         #[arg(long)]
         threads: Option<usize>,

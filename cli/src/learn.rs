@@ -92,6 +92,8 @@ pub struct EvalArgs {
     pub shield: bool,
     /// The stall recovery for `sac` with `--in-coordinator`.
     pub recovery: bool,
+    /// The crossing gate with `--in-coordinator`.
+    pub gate: bool,
     /// Which random scenarios with `--in-coordinator`.
     pub mix: cdpr_train::deploy::ScenarioMix,
     /// Scenarios run at once with `--in-coordinator`.
@@ -189,6 +191,7 @@ fn coordinator_eval(args: &EvalArgs, env: EnvConfig) -> CoordinatorEval {
         env,
         mix: args.mix,
         shield: args.shield,
+        gate: args.gate,
         n: args.episodes,
         seed: args.seed,
         threads: args.threads,
@@ -290,6 +293,7 @@ mod tests {
             obstacle_lead_s: lead,
             shield: true,
             recovery: true,
+            gate: true,
             mix: cdpr_train::deploy::ScenarioMix::Paper,
             threads: 1,
             progress: false,
@@ -324,6 +328,7 @@ mod tests {
             obstacle_lead_s: Some(lead),
             shield: true,
             recovery: true,
+            gate: true,
             mix: cdpr_train::deploy::ScenarioMix::Paper,
             threads: 1,
             progress: false,

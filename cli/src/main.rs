@@ -281,6 +281,7 @@ fn main() -> Result<()> {
             mix,
             shield,
             recovery,
+            gate,
             threads,
             failures,
             per_episode,
@@ -302,6 +303,7 @@ fn main() -> Result<()> {
                 obstacle_lead_s,
                 shield: shield.is_on(),
                 recovery: recovery.is_on(),
+                gate: gate.is_on(),
                 mix: mix.mix(),
                 threads: threads
                     .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),

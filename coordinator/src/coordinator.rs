@@ -1,7 +1,7 @@
 //! One control period of the coordinator: measured state in, four base commands out.
 //!
 //! ```text
-//! snapshot ─► target (progress + reset) ─► TTC (eq. 15-17) ──────────────┐
+//! snapshot ─► target (progress + reset + gate) ─► TTC (eq. 15-17) ───────┐
 //!          ├► obstacle estimates ─► attention ─► OAC state (28) ─► avoidance ─► fusion (eq. 13-14)
 //!          │                                                                       │ v*_i
 //!          └──────────────────────────────────────────────────────────► shield ─► u_i
@@ -12,7 +12,9 @@
 //! the path ahead) unless another one arrives clearly sooner, by time to contact
 //! (`cdpr_oac::attention`), led
 //! as the controller asks; the fusion weight is that of the nearest obstacle; the safety shield
-//! ([`crate::shield`]) guards the fused command against all of them.
+//! ([`crate::shield`]) guards the fused command against all of them. With an avoidance
+//! controller, the crossing gate ([`crate::gate`]) holds the target before the lane of an
+//! obstacle moving across the path, or sends it beyond, before either controller sees it.
 
 use std::time::Instant;
 
@@ -29,6 +31,7 @@ use glam::DVec2;
 
 use crate::avoidance::{AvoidanceController, to_action};
 use crate::fusion;
+use crate::gate::{CrossingGate, GateDecision};
 use crate::recovery::Headway;
 use crate::shield::{MovingObstacle, Shield, ShieldOutput};
 use crate::target::{Target, TargetConfig, TargetTracker};
@@ -105,6 +108,8 @@ pub struct Coordinator {
     over: Option<OverChoice>,
     /// The target was seeded from the first measured state.
     seeded: bool,
+    /// When to cross the lane of an obstacle moving across the path (`None`: off).
+    gate: Option<CrossingGate>,
 }
 
 impl Coordinator {
@@ -159,6 +164,10 @@ impl Coordinator {
             prev_commands: [DVec2::ZERO; NUM_BASES],
             over,
             seeded: false,
+            gate: params
+                .gate
+                .enabled
+                .then(|| CrossingGate::new(params.gate.clone())),
         }
     }
 
@@ -221,8 +230,33 @@ impl Coordinator {
             self.target.seed(snap.mp);
             self.seeded = true;
         }
-        let target = self.target.advance(dt, snap.mp, reset_by);
+        let mut target = self.target.advance(dt, snap.mp, reset_by);
         self.tracker.observe(snap.t_s, &snap.obstacles);
+        // The crossing gate moves the target of an avoidance controller before or beyond the
+        // lane of an obstacle moving across the path.
+        let gate = match (&mut self.gate, self.avoidance.is_some()) {
+            (Some(g), true) => {
+                let d = g.decide(self.target.path(), target.s_mp_m, &snap.obstacles, |id| {
+                    self.tracker.velocity(id)
+                });
+                if let Some(s) = g.take_crossed() {
+                    self.target.jump_to(s);
+                }
+                d
+            }
+            _ => GateDecision::Open,
+        };
+        match gate {
+            GateDecision::Hold(s) if target.s_m > s => {
+                target.s_m = s;
+                target.p = self.target.path().point_at(s);
+            }
+            GateDecision::Go(s) if target.s_m < s => {
+                target.s_m = s.min(self.target.path().length_m());
+                target.p = self.target.path().point_at(target.s_m);
+            }
+            _ => {}
+        }
         let v_formation = self.prev_commands.iter().sum::<DVec2>() / NUM_BASES as f64;
         let targets_beyond = self
             .avoidance
@@ -230,7 +264,7 @@ impl Coordinator {
             .is_some_and(|a| a.targets_beyond_obstacles());
         // The avoidance target, and the obstacle on the path ahead it lies beyond: that one is
         // shown to the controller unless another arrives clearly first.
-        let (beyond_p, beyond) = if targets_beyond {
+        let (beyond_p, beyond) = if targets_beyond && !matches!(gate, GateDecision::Hold(_)) {
             self.target
                 .avoidance_target_beyond(&target, &snap.obstacles)
         } else {

@@ -19,6 +19,7 @@
 pub mod avoidance;
 pub mod coordinator;
 pub mod fusion;
+pub mod gate;
 pub mod recovery;
 pub mod shield;
 pub mod target;

@@ -40,7 +40,11 @@ use crate::avoidance::AvoidanceController;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RecoveryConfig {
-    /// How long without progress makes a stall, s.
+    /// How long without progress makes a stall, s. Every second of a stall is lost to the
+    /// run's time: of the 21 scenarios of two obstacles (`--mix two-obstacles`, seed 7400) that
+    /// missed the goal with 8 s, 18 reached it with 3 s, 15 with 4 s, 13 with 5 s. With 3 s the
+    /// teacher took over from the policy in the paper's own scenarios too (`low-obstacle`,
+    /// `high-obstacle`: a formation waiting for the obstacle to walk in), with 4 s in neither.
     pub window_s: f64,
     /// The MP's projection on the path advancing, or its distance to the target falling, by
     /// this much is progress, m.
@@ -54,7 +58,7 @@ pub struct RecoveryConfig {
 impl Default for RecoveryConfig {
     fn default() -> Self {
         Self {
-            window_s: 8.0,
+            window_s: 4.0,
             min_progress_m: 0.05,
             goal_margin_m: 0.1,
             target_jump_m: 0.1,
@@ -259,19 +263,19 @@ mod tests {
             let s = 0.06 * 0.02 * f64::from(k);
             assert_eq!(w.observe(DVec2::new(0.1, 0.0), &at(s)), Watch::Moving);
         }
-        // Standing still, the target 0.1 m ahead or 0.5 m away: a stall after 8 s (400
+        // Standing still, the target 0.1 m ahead or 0.5 m away: a stall after 4 s (200
         // periods), not before.
         for target in [DVec2::new(0.1, 0.0), DVec2::new(0.3, 0.4)] {
             let mut w = StallWatch::new(RecoveryConfig::default(), 0.02);
-            let seen: Vec<_> = (0..401).map(|_| w.observe(target, &at(1.0))).collect();
-            assert!(seen[..399].iter().all(|s| *s == Watch::Moving));
-            assert_eq!(seen[400], Watch::Stalled);
+            let seen: Vec<_> = (0..201).map(|_| w.observe(target, &at(1.0))).collect();
+            assert!(seen[..199].iter().all(|s| *s == Watch::Moving));
+            assert_eq!(seen[200], Watch::Stalled);
         }
-        // Creeping 5 mm a second (4 cm in the window) is no progress either.
+        // Creeping 1.2 cm a second (4.8 cm in the window) is no progress either.
         let mut w = StallWatch::new(RecoveryConfig::default(), 0.02);
-        let stalled = (0..401).any(|k| {
-            let d = 0.6 - 0.0001 * f64::from(k);
-            w.observe(DVec2::new(d, 0.0), &at(1.0 + 0.0001 * f64::from(k))) == Watch::Stalled
+        let stalled = (0..201).any(|k| {
+            let d = 0.6 - 0.00024 * f64::from(k);
+            w.observe(DVec2::new(d, 0.0), &at(1.0 + 0.00024 * f64::from(k))) == Watch::Stalled
         });
         assert!(stalled);
         // The target beyond the next obstacle: a new target.
@@ -324,7 +328,7 @@ mod tests {
             c.headway(&at(1.0));
             (0..600).position(|_| c.act(&state_with_target(0.5))[0].x > 0.0)
         };
-        assert_eq!(stall(&mut c), Some(400));
+        assert_eq!(stall(&mut c), Some(200));
         assert!(c.recovering());
         // Still no progress: the fallback keeps driving. A new target: the primary again.
         assert_eq!(c.act(&state_with_target(0.5))[0].x, 0.1);

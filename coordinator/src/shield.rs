@@ -42,16 +42,23 @@
 //!    ([`ShieldStatus::Infeasible`], counted).
 //! 4. Should Clarabel fail, every base brakes at `a_max`: the shield never returns nothing.
 //!
-//! Steps 2 and 3 are one program: every barrier row gets the same slack `s >= 0`, charged at
-//! `INFEASIBILITY_WEIGHT` per metre,
+//! Steps 2 and 3 are one program: every obstacle barrier row gets the same slack `s_o >= 0`,
+//! charged at `INFEASIBILITY_WEIGHT` per metre, and every row of the formation's own (the
+//! bases' separation, the anchors' reach) the slack `s_f >= 0`, charged ten times more
+//! (`FORMATION_INFEASIBILITY_WEIGHT`),
 //!
 //! ```text
-//! min_(u, s)  1/2 ||u - v*||^2 + W s   s.t.  h_c(tau_j; u) - rhs_c,j + s >= 0,  s >= 0,  limits
+//! min_(u, s_o, s_f)  1/2 ||u - v*||^2 + W s_o + W_f s_f
+//! s.t.  h_c(tau_j; u) - rhs_c,j + s_(kind of c) >= 0,   s_o, s_f >= 0,   limits
 //! ```
 //!
-//! an exact penalty: where a command satisfies every barrier, `s = 0` and `u` is the QP's
-//! (`W` is far above any multiplier of these programs); where none does, `s` is the smallest
-//! worst violation, i.e. `u` maximises the worst barrier, the closest to `v*` among those.
+//! an exact penalty: where a command satisfies every barrier, both slacks are 0 and `u` is the
+//! QP's (`W` is far above any multiplier of these programs); where none does, `s_o` is the
+//! smallest worst violation of the obstacles' barriers, i.e. `u` maximises the worst of them
+//! while the formation keeps its own (a formation that moves as one always can). Without the
+//! second slack the formation's rows gave way as readily as the obstacles': bases sent apart
+//! to each get clear of an obstacle walking through them pulled the MP up to 0.87 m and froze
+//! there (a `never-stops` scenario of seed 7500, the obstacle through the formation for 70 s).
 //! One solve per period, and never an infeasible program.
 //!
 //! The program holds at most `max_constraints` barrier rows, so that it has a fixed size: both
@@ -91,12 +98,21 @@ use crate::avoidance::to_action;
 /// Unknowns of the QP: the eight base velocities.
 const N_U: usize = 2 * NUM_BASES;
 
+/// The program's slacks after the velocities: the obstacle barriers', the formation's own.
+const SLACKS: usize = 2;
+
 /// A barrier is taken as satisfied within this, m (solver tolerance).
 const SATISFIED_TOL_M: f64 = 1e-7;
 
-/// Cost of the shared slack of the barriers, per metre (the exact penalty of the module's
-/// doc).
+/// Cost of the shared slack of the obstacle barriers, per metre (the exact penalty of the
+/// module's doc).
 pub const INFEASIBILITY_WEIGHT: f64 = 1.0e4;
+
+/// Cost of the shared slack of the formation's own barriers (the bases' separation, the
+/// anchors' reach), per metre: ten times the obstacles', so that they give way only where
+/// nothing else can (a hundred times costs the interior-point solve its accuracy: 5 mm of a
+/// barrier lost in `rows_left_out_of_a_small_program_are_still_kept_by_the_solution`).
+pub const FORMATION_INFEASIBILITY_WEIGHT: f64 = 1.0e5;
 
 /// Clarabel's gap and feasibility tolerances: 1 um of barrier, well inside any margin. Tighter
 /// ones cost iterations (about 0.1 ms each on the 2-core lab machine) and buy nothing.
@@ -231,6 +247,14 @@ struct Row {
     kind: BarrierKind,
     /// Which pair of bodies (the same at every instant of the horizon).
     pair: usize,
+}
+
+impl BarrierKind {
+    /// A barrier between the robot's own bodies (no obstacle in it): always satisfiable by
+    /// a formation that moves as one.
+    fn is_formation(self) -> bool {
+        matches!(self, Self::BaseBase | Self::ReachMax | Self::ReachMin)
+    }
 }
 
 impl Row {
@@ -475,17 +499,28 @@ impl Shield {
         let mut result = None;
         for round in 0..GENERATION_ROUNDS {
             let rows: Vec<Row> = program.iter().map(|&i| all[i]).collect();
-            let Some((u, slack)) = self.solve(&rows, &u_f) else {
+            let Some((u, [s_obstacle, s_formation])) = self.solve(&rows, &u_f) else {
                 break;
             };
+            let slack = s_obstacle.max(s_formation);
             let ua = to_action(&u);
-            let at_u: Vec<f64> = all.iter().map(|r| r.slack(&ua)).collect();
+            let at_u: Vec<f64> = all
+                .iter()
+                .map(|r| {
+                    r.slack(&ua)
+                        + if r.kind.is_formation() {
+                            s_formation
+                        } else {
+                            s_obstacle
+                        }
+                })
+                .collect();
             let mut in_program = vec![false; all.len()];
             for &i in &program {
                 in_program[i] = true;
             }
             let mut violated: Vec<usize> = (0..all.len())
-                .filter(|&i| !in_program[i] && at_u[i] + slack < -VIOLATION_TOL_M)
+                .filter(|&i| !in_program[i] && at_u[i] < -VIOLATION_TOL_M)
                 .collect();
             result = Some((u, slack, violated.is_empty()));
             if violated.is_empty() || round + 1 == GENERATION_ROUNDS {
@@ -596,47 +631,50 @@ impl Shield {
             .expect("valid Clarabel settings")
     }
 
-    /// The fixed-size program: unknowns `(u, s)`; rows: `k` dense barrier rows, `s >= 0`, then
-    /// the speed and acceleration cones of the four bases.
+    /// The fixed-size program: unknowns `(u, s_o, s_f)`, the obstacle barriers' slack and the
+    /// formation's own; rows: `k` dense barrier rows, `s_o >= 0`, `s_f >= 0`, then the speed
+    /// and acceleration cones of the four bases.
     fn matrix(&self, rows: &[Row]) -> CscMatrix<f64> {
         let k = self.params.max_constraints as usize;
-        let m = k + 1 + 2 * NUM_BASES * 3;
-        let mut colptr = Vec::with_capacity(N_U + 2);
+        let m = k + SLACKS + 2 * NUM_BASES * 3;
+        let mut colptr = Vec::with_capacity(N_U + SLACKS + 1);
         let mut rowval = Vec::new();
         let mut nzval = Vec::new();
         colptr.push(0);
-        for j in 0..=N_U {
+        for j in 0..N_U + SLACKS {
             for r in 0..k {
                 rowval.push(r);
                 nzval.push(match rows.get(r) {
                     Some(row) if j < N_U => -row.a[j],
-                    Some(_) => -1.0,
-                    None => 0.0,
+                    // Each row has the slack of its kind: the other's entry stays, zero, so
+                    // that the pattern is the same every period.
+                    Some(row) if (j == N_U + 1) == row.kind.is_formation() => -1.0,
+                    _ => 0.0,
                 });
             }
-            if j == N_U {
-                rowval.push(k);
+            if j >= N_U {
+                rowval.push(k + j - N_U);
                 nzval.push(-1.0);
             } else {
                 let (i, c) = (j / 2, j % 2);
                 // Speed cone of base i: (v_max; u_i); acceleration cone: (a dt; u_i - prev).
-                rowval.push(k + 1 + 3 * i + 1 + c);
+                rowval.push(k + SLACKS + 3 * i + 1 + c);
                 nzval.push(-1.0);
-                rowval.push(k + 1 + 3 * (NUM_BASES + i) + 1 + c);
+                rowval.push(k + SLACKS + 3 * (NUM_BASES + i) + 1 + c);
                 nzval.push(-1.0);
             }
             colptr.push(rowval.len());
         }
-        CscMatrix::new(m, N_U + 1, colptr, rowval, nzval)
+        CscMatrix::new(m, N_U + SLACKS, colptr, rowval, nzval)
     }
 
     fn rhs(&self, rows: &[Row]) -> Vec<f64> {
         let k = self.params.max_constraints as usize;
-        let mut b = Vec::with_capacity(k + 1 + 6 * NUM_BASES);
+        let mut b = Vec::with_capacity(k + SLACKS + 6 * NUM_BASES);
         for r in 0..k {
             b.push(rows.get(r).map_or(1.0, |row| -row.b));
         }
-        b.push(0.0);
+        b.extend([0.0; SLACKS]);
         for _ in 0..NUM_BASES {
             b.extend([self.robot.v_max_mps, 0.0, 0.0]);
         }
@@ -654,19 +692,23 @@ impl Shield {
 
     fn cones(&self) -> Vec<SupportedConeT<f64>> {
         let mut cones = vec![SupportedConeT::NonnegativeConeT(
-            self.params.max_constraints as usize + 1,
+            self.params.max_constraints as usize + SLACKS,
         )];
         cones.extend((0..2 * NUM_BASES).map(|_| SupportedConeT::SecondOrderConeT(3)));
         cones
     }
 
-    /// The program of the module's doc: the commands and the shared slack, `None` if Clarabel
-    /// does not solve it.
-    fn solve(&mut self, rows: &[Row], u_f: &[f64; N_U]) -> Option<([DVec2; NUM_BASES], f64)> {
+    /// The program of the module's doc: the commands and the two shared slacks (obstacles',
+    /// formation's), `None` if Clarabel does not solve it.
+    fn solve(
+        &mut self,
+        rows: &[Row],
+        u_f: &[f64; N_U],
+    ) -> Option<([DVec2; NUM_BASES], [f64; SLACKS])> {
         let a = self.matrix(rows);
         let b = self.rhs(rows);
         let mut q: Vec<f64> = u_f.iter().map(|v| -v).collect();
-        q.push(INFEASIBILITY_WEIGHT);
+        q.extend([INFEASIBILITY_WEIGHT, FORMATION_INFEASIBILITY_WEIGHT]);
         let solver = match &mut self.qp {
             Some(s) => {
                 s.update_A(&a.nzval).ok()?;
@@ -676,8 +718,8 @@ impl Shield {
             }
             None => {
                 let p = CscMatrix::new_from_triplets(
-                    N_U + 1,
-                    N_U + 1,
+                    N_U + SLACKS,
+                    N_U + SLACKS,
                     (0..N_U).collect(),
                     (0..N_U).collect(),
                     vec![1.0; N_U],
@@ -688,7 +730,8 @@ impl Shield {
         };
         solver.solve();
         let u = solved(solver)?;
-        Some((u, solver.solution.x[N_U].max(0.0)))
+        let x = &solver.solution.x;
+        Some((u, [x[N_U].max(0.0), x[N_U + 1].max(0.0)]))
     }
 }
 

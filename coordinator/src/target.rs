@@ -126,6 +126,13 @@ impl TargetTracker {
         }
     }
 
+    /// Moves the nominal target forward to arc length `s_m` at once (never back): a crossing
+    /// of the gate ([`crate::gate`]) sent the MP there, and the target must not pull it back
+    /// into the lane it crossed.
+    pub fn jump_to(&mut self, s_m: f64) {
+        self.s_target_m = self.s_target_m.max(s_m.min(self.path.length_m()));
+    }
+
     /// The target the avoidance controller sees in its state. The policy was trained on targets
     /// behind the obstacle (Section IV-C: "a target behind the obstacle such that moving straight
     /// to it collides"); the tracked target runs only `max_lead_m` ahead of the MP and the

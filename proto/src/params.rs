@@ -484,6 +484,71 @@ impl ShieldParams {
     }
 }
 
+/// The crossing gate (`cdpr_coordinator::gate`): when the formation crosses the lane of an
+/// obstacle that moves across the path.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GateParams {
+    /// Switched on (for every avoidance controller; the TTC alone has no target reset and no
+    /// gate).
+    pub enabled: bool,
+    /// An obstacle slower than this stands, m/s (the avoidance controller's case).
+    pub moving_above_mps: f64,
+    /// Share of its speed across the path for an obstacle to count as crossing it.
+    pub across_share: f64,
+    /// Half the corridor the formation needs across the path, without the obstacle's radius,
+    /// m: the bases' reach from the MP (0.47 m) and a margin.
+    pub corridor_half_m: f64,
+    /// The lane along the path that the obstacle sweeps is its diameter plus this either side,
+    /// m.
+    pub margin_m: f64,
+    /// How far ahead of the formation's front the gate looks for an obstacle, m.
+    pub lookahead_m: f64,
+    /// The formation's reach ahead of and behind the MP along the path, m.
+    pub reach_m: f64,
+    /// While holding, the MP waits this far before the lane, m.
+    pub standoff_m: f64,
+    /// Going, the target lies this far beyond the formation's rear clearing the lane, m.
+    pub beyond_m: f64,
+    /// The speed the formation's front is taken to reach the lane at, m/s (the gate lets it
+    /// go as soon as the obstacle will be out of the corridor by then).
+    pub dash_mps: f64,
+}
+
+impl Default for GateParams {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            moving_above_mps: 0.04,
+            across_share: 0.7,
+            corridor_half_m: 0.55,
+            margin_m: 0.08,
+            lookahead_m: 1.5,
+            reach_m: 0.47,
+            standoff_m: 0.6,
+            beyond_m: 0.2,
+            dash_mps: 0.18,
+        }
+    }
+}
+
+impl GateParams {
+    /// Checks ranges; the error names the field.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{prefix}{name}");
+        check_positive(&f("moving_above_mps"), self.moving_above_mps)?;
+        check_range(&f("across_share"), self.across_share, 0.0, 1.0)?;
+        check_non_negative(&f("corridor_half_m"), self.corridor_half_m)?;
+        check_non_negative(&f("margin_m"), self.margin_m)?;
+        check_non_negative(&f("lookahead_m"), self.lookahead_m)?;
+        check_non_negative(&f("reach_m"), self.reach_m)?;
+        check_non_negative(&f("standoff_m"), self.standoff_m)?;
+        check_non_negative(&f("beyond_m"), self.beyond_m)?;
+        check_positive(&f("dash_mps"), self.dash_mps)?;
+        Ok(())
+    }
+}
+
 /// All parameters of one CDPR, grouped as in the paper.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -502,6 +567,8 @@ pub struct Params {
     pub estimator: EstimatorParams,
     /// Safety shield.
     pub shield: ShieldParams,
+    /// Crossing gate.
+    pub gate: GateParams,
 }
 
 impl Params {
@@ -514,6 +581,7 @@ impl Params {
         self.sim.validate("sim.")?;
         self.estimator.validate("estimator.")?;
         self.shield.validate("shield.")?;
+        self.gate.validate("gate.")?;
         if self.shield.reach_max_m >= self.robot.cable_length_m {
             return Err(ConfigError::invalid(
                 "shield.reach_max_m",

@@ -198,6 +198,7 @@ fn sac_avoids_random_obstacles_inside_the_coordinator() {
         env,
         mix: ScenarioMix::Paper,
         shield: false,
+        gate: true,
         n: 20,
         seed: 20_261_215,
         threads: 2,

@@ -25,6 +25,7 @@ fn every_shipped_scenario_parses() {
         [
             "crossing",
             "curve",
+            "fast-pacing",
             "head-on",
             "high-obstacle",
             "low-obstacle",

@@ -45,12 +45,22 @@ fn every_shipped_scenario_is_contact_free_behind_the_shield() {
         "pacing",
         "head-on",
         "stall",
+        "fast-pacing",
     ] {
         let s = with_policy(&scenario(name), true);
         assert_eq!(s.total_collisions(), 0, "{name}: {s:#?}");
         assert!(s.reached_goal, "{name}: {s:#?}");
         assert!(s.max_base_speed_mps <= 0.2 + 1e-9, "{name}: {s:#?}");
-        if ["crossing", "two-obstacles", "pacing", "head-on", "stall"].contains(&name) {
+        if [
+            "crossing",
+            "two-obstacles",
+            "pacing",
+            "head-on",
+            "stall",
+            "fast-pacing",
+        ]
+        .contains(&name)
+        {
             assert!(s.shield_active_periods > 0, "{name}: {s:#?}");
         }
     }
@@ -70,6 +80,23 @@ fn the_stall_recovery_takes_the_formation_past_the_obstacle_the_policy_stalls_at
     assert!(recovered.reached_goal, "{recovered:#?}");
     assert_eq!(recovered.total_collisions(), 0, "{recovered:#?}");
     assert!(recovered.recovery_periods > 0);
+}
+
+/// `scenarios/fast-pacing.toml`: a tall obstacle pacing across the path at nearly the bases'
+/// top speed. Without the crossing gate the formation crawls into its lane at the path's speed
+/// and the obstacle comes back through it (contact, the shield out of commands); with the
+/// gate the formation waits before the lane and crosses at speed once the obstacle has gone by.
+#[test]
+fn the_crossing_gate_takes_the_formation_across_the_lane_of_a_fast_pacing_obstacle() {
+    let mut s = scenario("fast-pacing");
+    assert!(s.params.gate.enabled, "on by default");
+    let gated = with_policy(&s, true);
+    assert_eq!(gated.total_collisions(), 0, "{gated:#?}");
+    assert!(gated.reached_goal, "{gated:#?}");
+    s.params.gate.enabled = false;
+    let ungated = with_policy(&s, true);
+    assert!(ungated.total_collisions() > 0, "{ungated:#?}");
+    assert!(ungated.shield_infeasible_periods > 0, "{ungated:#?}");
 }
 
 /// Without an obstacle the shield passes every command through: the same run, to the bit, with

@@ -316,7 +316,11 @@ pub fn evaluation_scenario_text(
     index: usize,
 ) -> Result<String, ConfigError> {
     let mut rng = ChaCha8Rng::seed_from_u64(episode_seed(eval.seed, index as u64));
-    random_scenario_text(&eval.deploy, &eval.env, eval.mix, &mut rng)
+    let mut text = random_scenario_text(&eval.deploy, &eval.env, eval.mix, &mut rng)?;
+    if !eval.gate {
+        text.push_str("[params.gate]\nenabled = false\n");
+    }
+    Ok(text)
 }
 
 /// The TOML text of [`random_scenario_of`].
@@ -528,6 +532,9 @@ pub struct CoordinatorReport {
     /// Whether the safety shield was on.
     #[serde(default)]
     pub shield: bool,
+    /// Whether the crossing gate was on.
+    #[serde(default)]
+    pub gate: bool,
     /// Which random scenarios ([`ScenarioMix`]).
     #[serde(default)]
     pub mix: ScenarioMix,
@@ -576,6 +583,9 @@ pub struct CoordinatorEval {
     pub mix: ScenarioMix,
     /// The safety shield on or off.
     pub shield: bool,
+    /// The crossing gate (`cdpr_coordinator::gate`) on or off: the scenarios'
+    /// `params.gate.enabled`.
+    pub gate: bool,
     /// Scenarios `0..n`.
     pub n: usize,
     /// Their seed.
@@ -639,8 +649,9 @@ pub fn evaluate_in_coordinator(
                     let result = (|| {
                         let mut rng =
                             ChaCha8Rng::seed_from_u64(episode_seed(eval.seed, index as u64));
-                        let scenario =
+                        let mut scenario =
                             random_scenario_of(&eval.deploy, &eval.env, eval.mix, &mut rng)?;
+                        scenario.params.gate.enabled = eval.gate;
                         let run = cdpr_closed_loop::run_with_shield(
                             &scenario,
                             make(&scenario),
@@ -691,6 +702,7 @@ pub fn evaluate_in_coordinator(
     let report = CoordinatorReport {
         controller: name.to_string(),
         shield: eval.shield,
+        gate: eval.gate,
         mix: eval.mix,
         scenarios: n,
         seed: eval.seed,
