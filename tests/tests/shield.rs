@@ -29,38 +29,30 @@ fn with_policy(s: &Scenario, shield: bool) -> Summary {
     with_policy_recovering(s, shield, true)
 }
 
-/// Every shipped scenario, the policy behind the shield (with the stall recovery, as the
-/// coordinator runs it): no contact of any kind, the goal reached. The scenarios with several obstacles, or with one that never stops, are where the
-/// shield acts; it never runs out of a command there (`shield_infeasible_periods` may be
-/// non-zero where an obstacle walks in at the bases' own top speed, never a contact).
+/// The shipped scenarios with several obstacles or one that never stops: where the shield acts.
+const ACTIVE: [&str; 6] = [
+    "crossing",
+    "two-obstacles",
+    "pacing",
+    "head-on",
+    "stall",
+    "fast-pacing",
+];
+
+/// Every shipped scenario, the policy behind the shield (with the stall recovery and the
+/// crossing gate, as the coordinator runs it): no contact of any kind, the goal reached. The
+/// scenarios with several obstacles, or with one that never stops, are where the shield acts;
+/// it never runs out of a command there (`shield_infeasible_periods` may be non-zero where an
+/// obstacle walks in at nearly the bases' own top speed, never a contact).
 #[test]
 fn every_shipped_scenario_is_contact_free_behind_the_shield() {
-    for name in [
-        "straight",
-        "curve",
-        "low-obstacle",
-        "high-obstacle",
-        "crossing",
-        "two-obstacles",
-        "pacing",
-        "head-on",
-        "stall",
-        "fast-pacing",
-    ] {
+    let calm = ["straight", "curve", "low-obstacle", "high-obstacle"];
+    for name in calm.into_iter().chain(ACTIVE) {
         let s = with_policy(&scenario(name), true);
         assert_eq!(s.total_collisions(), 0, "{name}: {s:#?}");
         assert!(s.reached_goal, "{name}: {s:#?}");
         assert!(s.max_base_speed_mps <= 0.2 + 1e-9, "{name}: {s:#?}");
-        if [
-            "crossing",
-            "two-obstacles",
-            "pacing",
-            "head-on",
-            "stall",
-            "fast-pacing",
-        ]
-        .contains(&name)
-        {
+        if ACTIVE.contains(&name) {
             assert!(s.shield_active_periods > 0, "{name}: {s:#?}");
         }
     }
