@@ -42,9 +42,10 @@
 //!    ([`ShieldStatus::Infeasible`], counted).
 //! 4. Should Clarabel fail, every base brakes at `a_max`: the shield never returns nothing.
 //!
-//! Steps 2 and 3 are one program: every obstacle and reach barrier row gets the same slack
-//! `s_o >= 0`, charged at `INFEASIBILITY_WEIGHT` per metre, and every row of the bases'
-//! separation the slack `s_f >= 0`, charged ten times more (`FORMATION_INFEASIBILITY_WEIGHT`),
+//! Steps 2 and 3 are one program: every obstacle barrier row gets the same slack `s_o >= 0`,
+//! charged at `INFEASIBILITY_WEIGHT` per metre, and every row of the formation's own (the
+//! bases' separation, the anchors' reach) the slack `s_f >= 0`, charged ten times more
+//! (`FORMATION_INFEASIBILITY_WEIGHT`),
 //!
 //! ```text
 //! min_(u, s_o, s_f)  1/2 ||u - v*||^2 + W s_o + W_f s_f
@@ -53,12 +54,13 @@
 //!
 //! an exact penalty: where a command satisfies every barrier, both slacks are 0 and `u` is the
 //! QP's (`W` is far above any multiplier of these programs); where none does, `s_o` is the
-//! smallest worst violation of the other barriers, i.e. `u` maximises the worst of them while
-//! the bases keep apart (a formation that moves as one always can). With one slack for all,
-//! the separation gave way as readily as the rest: bases driven into each other to get clear
-//! of an obstacle walking through them (base-base contact in 7 of 16 failed `never-stops`
-//! scenarios of seed 7500). With the reach in the second slack too, the TTC alone touched the
-//! obstacles of `crossing` and `head-on` that it keeps clear of by stretching the formation.
+//! smallest worst violation of the obstacles' barriers, i.e. `u` maximises the worst of them
+//! while the formation keeps its own (a formation that moves as one always can). With one
+//! slack for all, the formation's rows gave way as readily as the obstacles': bases driven into
+//! each other, or apart until the MP hung at 0.87 m and froze there, to get clear of an
+//! obstacle walking through them (base-base contact in 7 of 16 failed `never-stops` scenarios
+//! of seed 7500). The price: the TTC alone, which does not avoid, now touches obstacles that
+//! walk into it where a formation stretched beyond its reach margin would not.
 //! One solve per period, and never an infeasible program.
 //!
 //! The program holds at most `max_constraints` barrier rows, so that it has a fixed size: both
@@ -108,8 +110,9 @@ const SATISFIED_TOL_M: f64 = 1e-7;
 /// module's doc).
 pub const INFEASIBILITY_WEIGHT: f64 = 1.0e4;
 
-/// Cost of the shared slack of the bases' separation barriers, per metre: ten times the
-/// obstacles', so that they give way only where nothing else can (a hundred times costs the interior-point solve its accuracy: 5 mm of a
+/// Cost of the shared slack of the formation's own barriers (the bases' separation, the
+/// anchors' reach), per metre: ten times the obstacles', so that they give way only where
+/// nothing else can (a hundred times costs the interior-point solve its accuracy: 5 mm of a
 /// barrier lost in `rows_left_out_of_a_small_program_are_still_kept_by_the_solution`).
 pub const FORMATION_INFEASIBILITY_WEIGHT: f64 = 1.0e5;
 
@@ -249,11 +252,10 @@ struct Row {
 }
 
 impl BarrierKind {
-    /// A barrier between two bases: always satisfiable by a formation that moves as one, and a
-    /// contact where it fails (the anchors' reach shares the obstacles' slack: stretching a
-    /// formation within its cables' margin to let an obstacle by touches nothing).
+    /// A barrier between the robot's own bodies (no obstacle in it): always satisfiable by a
+    /// formation that moves as one.
     fn is_formation(self) -> bool {
-        matches!(self, Self::BaseBase)
+        matches!(self, Self::BaseBase | Self::ReachMax | Self::ReachMin)
     }
 }
 
