@@ -492,11 +492,11 @@ pub struct GateParams {
     /// Switched on (for every avoidance controller; the TTC alone has no target reset and no
     /// gate).
     pub enabled: bool,
-    /// An obstacle slower than this is the avoidance controller's, m/s: it gives way to a slow
-    /// one on its own (obstacles pacing below 0.1 m/s: 122 of 122 scenarios of `never-stops`
-    /// seed 7700 with the gate, 0.99 of 128 of seed 7500 without), and waiting before the lane
+    /// An obstacle slower than this is the avoidance controller's, m/s: waiting before the lane
     /// of a slow obstacle walking in to stop on the path costs the paper's scenarios their time
-    /// (3 of 400 of `paper` seed 9600 short of the goal with 0.04 m/s).
+    /// (with 0.04 m/s, 3 of the 8 scenarios of `paper` seed 9600 that missed the goal reached
+    /// it once the gate left slow obstacles alone), while below 0.1 m/s the policy gives way to
+    /// most of them on its own (118 of 122 pacing obstacles in `never-stops` seed 7700).
     pub moving_above_mps: f64,
     /// Share of its speed across the path for an obstacle to count as crossing it.
     pub across_share: f64,
