@@ -16,15 +16,19 @@
 //!   [`GateParams::corridor_half_m`] plus its radius of the path) or heading into it. The
 //!   target waits [`GateParams::standoff_m`] before the obstacle's lane (the arc length the
 //!   obstacle covers along the path, its radius plus [`GateParams::margin_m`] either side).
-//! - **Go**: it is out of the corridor and moving away. The target jumps beyond the lane (the
-//!   formation's reach behind the MP plus [`GateParams::beyond_m`]), so that the tracking
-//!   controller crosses at the bases' top speed instead of the path's, and stays there until
-//!   the MP is past it.
+//! - **Go**: it is moving away from the path and will be out of the corridor by the time the
+//!   formation's front reaches the lane at [`GateParams::dash_mps`]. The target jumps beyond the
+//!   lane (the formation's reach behind the MP plus [`GateParams::beyond_m`]), so that the
+//!   tracking controller crosses at the bases' top speed instead of the path's; a crossing not
+//!   yet in the lane is called off if the obstacle turns back. When the MP is across, the
+//!   nominal target goes on from where it stands ([`CrossingGate::take_crossed`]), so that it
+//!   does not pull the MP back into the lane.
 //!
 //! Once the formation's front is in the lane it never holds (waiting there is the trap); the
-//! shield guards it as always. An obstacle that stops is no longer moving: the avoidance
-//! controller goes round or over it as it was trained to. The gate only moves the target; the
-//! controllers, the fusion and the shield act on it as on any other. The settings are
+//! shield guards it as always. An obstacle that stops, or moves slower than the threshold, is
+//! the avoidance controller's to go round or over as it was trained to. The gate only moves
+//! the target; the controllers, the fusion and the shield act on it as on any other. The
+//! settings are
 //! [`cdpr_proto::params::GateParams`] (`[params.gate]` in a scenario file).
 
 use cdpr_proto::msg::ObstacleState;
@@ -61,12 +65,6 @@ impl CrossingGate {
             crossing: None,
             crossed: None,
         }
-    }
-
-    /// Forgets a crossing under way (a new run).
-    pub fn reset(&mut self) {
-        self.crossing = None;
-        self.crossed = None;
     }
 
     /// The MP's arc length when a crossing ended this period (the MP across the lane), once:
