@@ -246,16 +246,14 @@ impl Coordinator {
             }
             _ => GateDecision::Open,
         };
-        match gate {
-            GateDecision::Hold(s) if target.s_m > s => {
-                target.s_m = s;
-                target.p = self.target.path().point_at(s);
-            }
-            GateDecision::Go(s) if target.s_m < s => {
-                target.s_m = s.min(self.target.path().length_m());
-                target.p = self.target.path().point_at(target.s_m);
-            }
-            _ => {}
+        let gated = match gate {
+            GateDecision::Hold(s) if target.s_m > s => Some(s),
+            GateDecision::Go(s) if target.s_m < s => Some(s.min(self.target.path().length_m())),
+            _ => None,
+        };
+        if let Some(s) = gated {
+            target.s_m = s;
+            target.p = self.target.path().point_at(s);
         }
         let v_formation = self.prev_commands.iter().sum::<DVec2>() / NUM_BASES as f64;
         let targets_beyond = self

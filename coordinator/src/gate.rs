@@ -117,7 +117,6 @@ impl CrossingGate {
                 // Behind the formation, or too far ahead to matter yet.
                 continue;
             }
-            let go = GateDecision::Go(lane_end + c.reach_m + c.beyond_m);
             let decision = if front >= lane_start {
                 // The front is in the lane: never wait there; a crossing under way goes on.
                 match self.crossing {
@@ -133,7 +132,7 @@ impl CrossingGate {
                 let out_in_s = (w - lateral.abs()).max(0.0) / v_lat.abs();
                 let front_in_s = (lane_start - front) / c.dash_mps;
                 if away && out_in_s <= front_in_s {
-                    go
+                    GateDecision::Go(lane_end + c.reach_m + c.beyond_m)
                 } else {
                     GateDecision::Hold(lane_start - c.standoff_m)
                 }
