@@ -273,8 +273,17 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
             }
         };
         let mut answered = [false; NUM_BASES];
+        // Lockstep: the agents applied commands computed from this state, so the coordinator's
+        // telemetry of it is on its way (it is published just after the commands). The period
+        // waits for it, so that what it reports (recovery, shield) is counted in the period
+        // it belongs to and the last period's is not lost when the run ends.
+        let mut commanded = [false; NUM_BASES];
+        let mut telemetry_in = false;
         loop {
-            if opts.lockstep && answered.iter().all(|a| *a) {
+            if opts.lockstep
+                && answered.iter().all(|a| *a)
+                && (telemetry_in || !commanded.iter().all(|c| *c))
+            {
                 break;
             }
             let left = deadline.saturating_duration_since(Instant::now());
@@ -290,6 +299,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                     applied[i] = a.v_mps;
                     applied_at[i] = cdpr_net::now_s();
                     answered[i] |= a.state_seq == seq;
+                    commanded[i] |= a.state_seq == seq && a.cmd_state_seq == seq;
                     // Latency of each command's first application only (later periods may
                     // re-apply it while waiting for the next).
                     let first = a.cmd_seq > last_cmd_seq[i];
@@ -316,6 +326,7 @@ pub async fn run(opts: NodeOptions) -> Result<()> {
                     if let Ok(s) = s
                         && let Ok(t) = cdpr_proto::msg::Telemetry::from_json(&s.payload().to_bytes())
                     {
+                        telemetry_in |= t.state_seq == seq;
                         rec.ttc_infeasible_periods += (t.ttc_status == "infeasible") as u64;
                         rec.recovery_periods += t.recovery as u64;
                         rec.record_shield(&cdpr_sim::run::ShieldReport {
