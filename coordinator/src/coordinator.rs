@@ -236,9 +236,13 @@ impl Coordinator {
         // lane of an obstacle moving across the path.
         let gate = match (&mut self.gate, self.avoidance.is_some()) {
             (Some(g), true) => {
-                let d = g.decide(self.target.path(), target.s_mp_m, &snap.obstacles, |id| {
-                    self.tracker.velocity(id)
-                });
+                let d = g.decide(
+                    self.target.path(),
+                    snap.mp.truncate(),
+                    target.s_mp_m,
+                    &snap.obstacles,
+                    |id| self.tracker.velocity(id),
+                );
                 if let Some(s) = g.take_crossed() {
                     self.target.jump_to(s);
                 }
@@ -247,13 +251,19 @@ impl Coordinator {
             _ => GateDecision::Open,
         };
         let gated = match gate {
-            GateDecision::Hold(s) if target.s_m > s => Some(s),
-            GateDecision::Go(s) if target.s_m < s => Some(s.min(self.target.path().length_m())),
+            GateDecision::Hold { s_m, lateral_m } if target.s_m > s_m || lateral_m != 0.0 => {
+                Some((s_m.min(target.s_m), lateral_m))
+            }
+            GateDecision::Go { s_m, lateral_m } if target.s_m < s_m || lateral_m != 0.0 => Some((
+                s_m.max(target.s_m).min(self.target.path().length_m()),
+                lateral_m,
+            )),
             _ => None,
         };
-        if let Some(s) = gated {
+        if let Some((s, lateral_m)) = gated {
+            let path = self.target.path();
             target.s_m = s;
-            target.p = self.target.path().point_at(s);
+            target.p = path.point_at(s) + (path.tangent_at(s).perp() * lateral_m).extend(0.0);
         }
         let v_formation = self.prev_commands.iter().sum::<DVec2>() / NUM_BASES as f64;
         let targets_beyond = self
@@ -262,7 +272,13 @@ impl Coordinator {
             .is_some_and(|a| a.targets_beyond_obstacles());
         // The avoidance target, and the obstacle on the path ahead it lies beyond: that one is
         // shown to the controller unless another arrives clearly first.
-        let (beyond_p, beyond) = if targets_beyond && !matches!(gate, GateDecision::Hold(_)) {
+        // A gate that holds, or crosses to the side of the path, shows its own target.
+        let own_target = match gate {
+            GateDecision::Hold { .. } => true,
+            GateDecision::Go { lateral_m, .. } => lateral_m != 0.0,
+            GateDecision::Open => false,
+        };
+        let (beyond_p, beyond) = if targets_beyond && !own_target {
             self.target
                 .avoidance_target_beyond(&target, &snap.obstacles)
         } else {

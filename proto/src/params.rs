@@ -517,6 +517,16 @@ pub struct GateParams {
     /// The speed the formation's front is taken to reach the lane at, m/s (the gate lets it
     /// go as soon as the obstacle will be out of the corridor by then).
     pub dash_mps: f64,
+    /// Once both ends of an obstacle's beat have been seen (it turned back on either side),
+    /// the gate plans the crossing on the beat: when to go and how far to the side to cross,
+    /// so that the obstacle is out of the formation's way for the whole crossing
+    /// (`cdpr_coordinator::gate`). Off: the gate goes as soon as the obstacle moves out.
+    pub plan_beat: bool,
+    /// The planned crossing keeps the obstacle out of the formation's way this long before the
+    /// front enters the lane and after the rear has left it, s.
+    pub window_margin_s: f64,
+    /// The planner crosses at most this far to either side of the path, m.
+    pub max_side_m: f64,
 }
 
 impl Default for GateParams {
@@ -532,6 +542,9 @@ impl Default for GateParams {
             standoff_m: 0.6,
             beyond_m: 0.2,
             dash_mps: 0.18,
+            plan_beat: true,
+            window_margin_s: 1.0,
+            max_side_m: 2.5,
         }
     }
 }
@@ -549,6 +562,8 @@ impl GateParams {
         check_non_negative(&f("standoff_m"), self.standoff_m)?;
         check_non_negative(&f("beyond_m"), self.beyond_m)?;
         check_positive(&f("dash_mps"), self.dash_mps)?;
+        check_non_negative(&f("window_margin_s"), self.window_margin_s)?;
+        check_range(&f("max_side_m"), self.max_side_m, 0.0, 10.0)?;
         Ok(())
     }
 }

@@ -30,6 +30,7 @@ fn every_shipped_scenario_parses() {
             "high-obstacle",
             "low-obstacle",
             "pacing",
+            "short-beat",
             "stall",
             "straight",
             "two-obstacles"

@@ -30,13 +30,14 @@ fn with_policy(s: &Scenario, shield: bool) -> Summary {
 }
 
 /// The shipped scenarios with several obstacles or one that never stops: where the shield acts.
-const ACTIVE: [&str; 6] = [
+const ACTIVE: [&str; 7] = [
     "crossing",
     "two-obstacles",
     "pacing",
     "head-on",
     "stall",
     "fast-pacing",
+    "short-beat",
 ];
 
 /// Every shipped scenario, the policy behind the shield (with the stall recovery and the
@@ -89,6 +90,22 @@ fn the_crossing_gate_takes_the_formation_across_the_lane_of_a_fast_pacing_obstac
     let ungated = with_policy(&s, true);
     assert!(ungated.total_collisions() > 0, "{ungated:#?}");
     assert!(ungated.shield_infeasible_periods > 0, "{ungated:#?}");
+}
+
+/// `scenarios/short-beat.toml`: a tall obstacle pacing on a beat too short for the formation to
+/// cross its lane on the path between two of its passes. Going as soon as the obstacle has
+/// gone by, the formation meets it on its way back; once the gate has seen both ends of the
+/// beat it plans the crossing (when, and how far to the side) and nothing touches.
+#[test]
+fn the_crossing_gate_plans_the_crossing_of_a_short_fast_beat() {
+    let mut s = scenario("short-beat");
+    assert!(s.params.gate.plan_beat, "on by default");
+    let planned = with_policy(&s, true);
+    assert_eq!(planned.total_collisions(), 0, "{planned:#?}");
+    assert!(planned.reached_goal, "{planned:#?}");
+    s.params.gate.plan_beat = false;
+    let unplanned = with_policy(&s, true);
+    assert!(unplanned.total_collisions() > 0, "{unplanned:#?}");
 }
 
 /// Without an obstacle the shield passes every command through: the same run, to the bit, with
