@@ -380,7 +380,7 @@ impl CrossingGate {
         obstacles: &[ObstacleState],
         velocity: impl Fn(u32) -> DVec2,
     ) -> GateDecision {
-        let c = self.config.clone();
+        let c = &self.config;
         if let Some(u) = self.crossing {
             if s_mp >= u.s_m - c.beyond_m {
                 // The MP is across.
@@ -392,8 +392,6 @@ impl CrossingGate {
         }
         // An obstacle gone is forgotten.
         self.beats
-            .retain(|id, _| obstacles.iter().any(|o| o.id == *id));
-        self.planned
             .retain(|id, _| obstacles.iter().any(|o| o.id == *id));
         let front = s_mp + c.reach_m;
         // The nearest lane ahead of the formation's rear of an obstacle moving across the
@@ -431,8 +429,9 @@ impl CrossingGate {
             let under_way = self.crossing.filter(|u| u.id == o.id);
             // A formation that drifted into the lane before it went (the MP itself not yet
             // in it) plans as before the lane: it goes, or backs out.
+            let in_lane = front >= lane_start;
             let drifted_in = under_way.is_none() && s_mp < lane_start;
-            let decision = if front >= lane_start && !(plan_it && drifted_in) {
+            let decision = if in_lane && !(plan_it && drifted_in) {
                 // The front is in the lane: never wait there; a crossing under way goes on.
                 match under_way {
                     Some(u) => GateDecision::Go {
@@ -446,9 +445,8 @@ impl CrossingGate {
                 // now, else wait where it says (straight back out of the lane first, where
                 // the front drifted in).
                 let mp_lateral_m = (mp - path.point_at(s_o).truncate()).dot(n);
-                let in_lane = front >= lane_start;
                 let plan = plan_crossing(
-                    &c,
+                    c,
                     &Crossing {
                         beat: &beat,
                         y: lateral,
