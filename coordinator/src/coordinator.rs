@@ -121,10 +121,22 @@ impl Coordinator {
     ) -> Self {
         let p = &scenario.params;
         let ttc = Ttc::new(&p.ttc, &p.robot, TtcConfig::default());
+        // Only a run with an avoidance controller catches up on its schedule: the TTC alone
+        // has no target reset, no gate and no detour to be held up by.
+        let schedule = &p.schedule;
+        let catch_up_mps = if avoidance.is_some() {
+            schedule.catch_up_mps
+        } else {
+            0.0
+        };
         let target = TargetTracker::new(
             scenario.path(),
             scenario.trajectory.speed_mps,
-            TargetConfig::default(),
+            TargetConfig {
+                catch_up_mps,
+                catch_up_clear_m: schedule.clear_m,
+                ..TargetConfig::default()
+            },
         );
         Coordinator::new(p, ttc, target, avoidance)
     }

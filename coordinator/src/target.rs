@@ -33,6 +33,13 @@ pub struct TargetConfig {
     /// stays beyond the obstacle until the MP is there, so that the formation moves on clear of
     /// it (the policy never saw a target right at an obstacle behind it).
     pub avoidance_lookbehind_m: f64,
+    /// A target behind its schedule (the trajectory's speed times the time run) advances this
+    /// much faster until it is back on it, m/s (0: never; [`cdpr_proto::params::ScheduleParams`]).
+    /// It still never runs more than `max_lead_m` ahead of the MP: the MP, not the target,
+    /// sets how fast the formation catches up.
+    pub catch_up_mps: f64,
+    /// ... only while every obstacle's surface is farther than this from the MP, m.
+    pub catch_up_clear_m: f64,
 }
 
 impl Default for TargetConfig {
@@ -45,6 +52,8 @@ impl Default for TargetConfig {
             avoidance_lookahead_m: 1.2,
             avoidance_beyond_m: 0.35,
             avoidance_lookbehind_m: 0.6,
+            catch_up_mps: 0.0,
+            catch_up_clear_m: 0.8,
         }
     }
 }
@@ -57,6 +66,8 @@ pub struct TargetTracker {
     config: TargetConfig,
     s_target_m: f64,
     s_mp_m: f64,
+    /// Where the target would be on the trajectory's schedule, m of arc length.
+    s_schedule_m: f64,
 }
 
 /// The target of one period.
@@ -87,6 +98,7 @@ impl TargetTracker {
             config,
             s_target_m: 0.0,
             s_mp_m: 0.0,
+            s_schedule_m: 0.0,
         }
     }
 
@@ -96,7 +108,8 @@ impl TargetTracker {
     }
 
     /// Starts from where the MP stands: a coordinator that joins a run under way (restarted)
-    /// takes the MP's place along the whole path as its progress, instead of the path's start.
+    /// takes the MP's place along the whole path as its progress, instead of the path's start,
+    /// and as its schedule (it cannot know how late the run was).
     /// A MP within [`JOIN_TOLERANCE_M`] of the path's start changes nothing (a run from the
     /// start stays bit for bit the same).
     pub fn seed(&mut self, mp: DVec3) {
@@ -104,18 +117,42 @@ impl TargetTracker {
         if s > JOIN_TOLERANCE_M {
             self.s_mp_m = s;
             self.s_target_m = s;
+            self.s_schedule_m = s;
         }
     }
 
-    /// Advances by one period of `dt_s` given the measured MP and the obstacles in view.
+    /// How late the target is: its schedule's arc length less its own, m (0 on schedule).
+    pub fn late_m(&self) -> f64 {
+        (self.s_schedule_m - self.s_target_m).max(0.0)
+    }
+
+    /// Advances by one period of `dt_s` given the measured MP and the obstacles in view
+    /// (`obstacles`: those the target is reset out of and catches up clear of).
     pub fn advance(&mut self, dt_s: f64, mp: DVec3, obstacles: &[ObstacleState]) -> Target {
         let w = self.config.projection_window_m;
+        let end = self.path.length_m();
         self.s_mp_m = self
             .path
             .project_xy_within(mp.truncate(), self.s_mp_m - w, self.s_mp_m + w)
             .1;
-        let limit = (self.s_mp_m + self.config.max_lead_m).min(self.path.length_m());
-        self.s_target_m = (self.s_target_m + self.speed_mps * dt_s).min(limit.max(self.s_target_m));
+        self.s_schedule_m = (self.s_schedule_m + self.speed_mps * dt_s).min(end);
+        let limit = (self.s_mp_m + self.config.max_lead_m).min(end);
+        let on_pace = self.s_target_m + self.speed_mps * dt_s;
+        let clear = || {
+            obstacles.iter().all(|o| {
+                (o.p.truncate() - mp.truncate()).length() - o.radius_m()
+                    > self.config.catch_up_clear_m
+            })
+        };
+        // A late target catches up, never past its schedule; on schedule (every run without a
+        // hold-up) it advances exactly as the trajectory's speed has it.
+        let next = if self.config.catch_up_mps > 0.0 && self.s_schedule_m > on_pace && clear() {
+            (self.s_target_m + (self.speed_mps + self.config.catch_up_mps) * dt_s)
+                .min(self.s_schedule_m)
+        } else {
+            on_pace
+        };
+        self.s_target_m = next.min(limit.max(self.s_target_m));
         let s = self.reset(self.s_target_m, obstacles);
         Target {
             p: self.path.point_at(s),
@@ -251,6 +288,56 @@ mod tests {
         // The MP moves on: the target advances at 0.1 m/s (2 mm per period) again.
         let next = t.advance(0.02, DVec3::new(0.5, 0.0, 0.26), &[]);
         assert!((next.s_m - 0.102).abs() < 1e-12, "{next:?}");
+    }
+
+    #[test]
+    fn a_late_target_catches_up_on_a_clear_stretch_and_stops_at_its_schedule() {
+        let config = TargetConfig {
+            catch_up_mps: 0.05,
+            ..TargetConfig::default()
+        };
+        let mut t = TargetTracker::new(line(), 0.1, config);
+        let at = |x: f64| DVec3::new(x, 0.0, 0.26);
+        // Held up at the start for 2 s: the target waits 0.10 m ahead, 0.10 m late.
+        for _ in 0..100 {
+            t.advance(0.02, at(0.0), &[]);
+        }
+        assert!((t.late_m() - 0.10).abs() < 1e-9, "{}", t.late_m());
+        // An obstacle's surface 0.5 m from the MP: no catching up, the trajectory's pace.
+        let near = obstacle(0.9, 0.33);
+        let before = t.advance(0.02, at(0.5), &[near]).s_m;
+        let next = t.advance(0.02, at(0.5), &[near]).s_m;
+        assert!((next - before - 0.002).abs() < 1e-12, "{before} {next}");
+        // Clear of it: 3 mm a period (0.15 m/s) until back on schedule, then 2 mm again.
+        let far = obstacle(2.5, 0.33);
+        let mut steps = Vec::new();
+        let mut s = next;
+        for _ in 0..200 {
+            let n = t.advance(0.02, at(s), &[far]).s_m;
+            steps.push(n - s);
+            s = n;
+        }
+        assert!((steps[0] - 0.003).abs() < 1e-12, "{steps:?}");
+        assert!((steps[199] - 0.002).abs() < 1e-12, "{steps:?}");
+        assert_eq!(t.late_m(), 0.0);
+        // On the schedule, never past it: 302 periods run at 2 mm each.
+        assert!((s - 0.604).abs() < 1e-9, "{s}");
+    }
+
+    #[test]
+    fn without_catching_up_a_late_target_stays_late() {
+        let mut t = TargetTracker::new(line(), 0.1, TargetConfig::default());
+        let at = |x: f64| DVec3::new(x, 0.0, 0.26);
+        for _ in 0..100 {
+            t.advance(0.02, at(0.0), &[]);
+        }
+        let mut s = t.advance(0.02, at(0.5), &[]).s_m;
+        for _ in 0..100 {
+            let n = t.advance(0.02, at(s), &[]).s_m;
+            assert!((n - s - 0.002).abs() < 1e-12);
+            s = n;
+        }
+        assert!(t.late_m() > 0.09, "{}", t.late_m());
     }
 
     #[test]

@@ -568,6 +568,42 @@ impl GateParams {
     }
 }
 
+/// The target's schedule along the path (`cdpr_coordinator::target`). The target advances at
+/// the trajectory's speed and never runs more than a few centimetres ahead of the MP, so a MP
+/// held up (a detour round an obstacle, a wait before a crossing, a stall) leaves it late for
+/// the rest of the run. With an avoidance controller, a late target catches up on the clear
+/// stretches of the path until it is back on the trajectory's schedule. The TTC alone never
+/// catches up (nothing holds it up but the obstacles it drives into).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScheduleParams {
+    /// How much faster than the trajectory's speed a late target advances, m/s (0: it never
+    /// catches up). The bases' top speed is 0.2 m/s; the paper's path speed 0.06.
+    pub catch_up_mps: f64,
+    /// The target catches up only while every obstacle's surface is farther than this from the
+    /// MP horizontally, m: near one, the avoidance controller sets the pace.
+    pub clear_m: f64,
+}
+
+impl Default for ScheduleParams {
+    fn default() -> Self {
+        Self {
+            catch_up_mps: 0.08,
+            clear_m: 0.8,
+        }
+    }
+}
+
+impl ScheduleParams {
+    /// Checks ranges; the error names the field.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{prefix}{name}");
+        check_range(&f("catch_up_mps"), self.catch_up_mps, 0.0, 1.0)?;
+        check_non_negative(&f("clear_m"), self.clear_m)?;
+        Ok(())
+    }
+}
+
 /// All parameters of one CDPR, grouped as in the paper.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -588,6 +624,8 @@ pub struct Params {
     pub shield: ShieldParams,
     /// Crossing gate.
     pub gate: GateParams,
+    /// The target's schedule: catching up after a hold-up.
+    pub schedule: ScheduleParams,
 }
 
 impl Params {
@@ -601,6 +639,7 @@ impl Params {
         self.estimator.validate("estimator.")?;
         self.shield.validate("shield.")?;
         self.gate.validate("gate.")?;
+        self.schedule.validate("schedule.")?;
         if self.shield.reach_max_m >= self.robot.cable_length_m {
             return Err(ConfigError::invalid(
                 "shield.reach_max_m",
@@ -690,6 +729,13 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("hangs clear of the ground"), "{e}");
+        let e = Params::from_toml_str("[schedule]\ncatch_up_mps = -0.1\n", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "p.toml:2: schedule.catch_up_mps = -0.1: must lie in [0, 1]"
+        );
     }
 
     #[test]
