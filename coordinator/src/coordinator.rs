@@ -34,6 +34,7 @@ use crate::fusion;
 use crate::gate::{CrossingGate, GateDecision};
 use crate::recovery::Headway;
 use crate::shield::{MovingObstacle, Shield, ShieldOutput};
+use crate::sidestep::{Sidestep, SidestepConfig};
 use crate::target::{Target, TargetConfig, TargetTracker};
 use crate::ttc::{Ttc, TtcConfig, TtcOutput, TtcStatus};
 
@@ -104,6 +105,8 @@ pub struct Coordinator {
     shield: Option<Shield>,
     /// The commands that went out last period (the formation's velocity), m/s.
     prev_commands: [DVec2; NUM_BASES],
+    /// A base the shield holds still against its command steps aside (`crate::sidestep`).
+    sidestep: Sidestep,
     /// The choice of passing over, for an avoidance controller trained with it.
     over: Option<OverChoice>,
     /// The target was seeded from the first measured state.
@@ -174,6 +177,14 @@ impl Coordinator {
                 params.sim.control_period_s,
             )),
             prev_commands: [DVec2::ZERO; NUM_BASES],
+            sidestep: Sidestep::new(
+                SidestepConfig {
+                    after_s: params.shield.sidestep_after_s,
+                    hold_s: params.shield.sidestep_hold_s,
+                    ..SidestepConfig::default()
+                },
+                params.sim.control_period_s,
+            ),
             over,
             seeded: false,
             gate: params
@@ -200,6 +211,7 @@ impl Coordinator {
     /// where it was: the run goes on from where the bases stand.
     pub fn held(&mut self) {
         self.prev_commands = [DVec2::ZERO; NUM_BASES];
+        self.sidestep.reset();
         self.prev_action = [0.0; ACTION_DIM];
         if let Some(s) = &mut self.shield {
             s.held();
@@ -358,7 +370,11 @@ impl Coordinator {
         let shield = match &mut self.shield {
             Some(shield) => {
                 let moving = MovingObstacle::all(&snap.obstacles, &self.tracker);
-                shield.filter(&snap.bases, snap.mp, &moving, &fused)
+                // A base held still against its command steps aside (the right-hand rule).
+                let nominal = self.sidestep.nominal(&fused);
+                let out = shield.filter(&snap.bases, snap.mp, &moving, &nominal);
+                self.sidestep.observe(&fused, &out.commands);
+                out
             }
             None => ShieldOutput::off(fused),
         };

@@ -9,6 +9,7 @@
 //! - [`fusion`]: eq. 13-14.
 //! - [`recovery`]: a fallback avoidance controller for the primary one's stalls.
 //! - [`shield`]: the safety filter every command goes through (a control barrier function QP).
+//! - [`sidestep`]: a base the shield holds still against its command steps aside.
 //! - [`coordinator`]: one control period, all of the above.
 //! - [`watch`]: when the node holds the formation still (a base silent or stopped).
 //!
@@ -22,6 +23,7 @@ pub mod fusion;
 pub mod gate;
 pub mod recovery;
 pub mod shield;
+pub mod sidestep;
 pub mod target;
 pub mod ttc;
 pub mod watch;

@@ -430,6 +430,11 @@ pub struct ShieldParams {
     pub activation_m: f64,
     /// Largest number of linear constraints in the program; the tightest are kept.
     pub max_constraints: u32,
+    /// A base the shield has held still against its command this long steps aside, its command
+    /// turned a quarter turn clockwise (`cdpr_coordinator::sidestep`), s (0: never).
+    pub sidestep_after_s: f64,
+    /// ... for this long, s.
+    pub sidestep_hold_s: f64,
 }
 
 impl Default for ShieldParams {
@@ -444,6 +449,8 @@ impl Default for ShieldParams {
             reach_min_m: 0.12,
             activation_m: 0.25,
             max_constraints: 32,
+            sidestep_after_s: 1.0,
+            sidestep_hold_s: 1.5,
         }
     }
 }
@@ -459,6 +466,8 @@ impl ShieldParams {
         check_positive(&f("reach_max_m"), self.reach_max_m)?;
         check_non_negative(&f("reach_min_m"), self.reach_min_m)?;
         check_positive(&f("activation_m"), self.activation_m)?;
+        check_non_negative(&f("sidestep_after_s"), self.sidestep_after_s)?;
+        check_positive(&f("sidestep_hold_s"), self.sidestep_hold_s)?;
         if self.horizon_points == 0 || self.horizon_points > 50 {
             return Err(ConfigError::invalid(
                 f("horizon_points"),

@@ -27,6 +27,7 @@ fn every_shipped_scenario_parses() {
             "curve",
             "fast-pacing",
             "head-on",
+            "held-up",
             "high-obstacle",
             "low-obstacle",
             "pacing",

@@ -145,3 +145,58 @@ fn the_shield_keeps_every_controller_off_an_obstacle_that_never_stops_better_tha
         assert!(on.shield_active_periods > 0);
     }
 }
+
+/// `scenarios/held-up.toml`: two obstacles on a 4.5 m path with the paper's 15 s to spare; the
+/// detours leave the formation about 17 s behind the trajectory's schedule. Tracking on at the
+/// path's speed it misses the goal; the late target catches up on the clear stretch after the
+/// second obstacle and the goal is reached, without a contact either way.
+#[test]
+fn a_formation_held_up_by_two_detours_catches_up_and_reaches_the_goal_in_time() {
+    let mut s = scenario("held-up");
+    assert!(s.params.schedule.catch_up_mps > 0.0, "on by default");
+    let caught_up = with_policy(&s, true);
+    assert_eq!(caught_up.total_collisions(), 0, "{caught_up:#?}");
+    assert!(caught_up.reached_goal, "{caught_up:#?}");
+    s.params.schedule.catch_up_mps = 0.0;
+    let late = with_policy(&s, true);
+    assert_eq!(late.total_collisions(), 0, "{late:#?}");
+    assert!(!late.reached_goal, "{late:#?}");
+}
+
+/// Two obstacles, the second high on the path 2.3 m along: past the first, the policy's
+/// teacher (driving in the stall recovery) sends two bases through each other to swap their
+/// places round the MP, the shield holds both still against their commands, and the formation
+/// stands, safe and still, until the run ends. Stepping aside breaks it: held for 1 s, each
+/// turns its command a quarter turn to its right, they pass, and the goal is reached.
+/// Scenario 33 of `cdpr eval --in-coordinator --mix two-obstacles --seed 8100`.
+#[test]
+fn bases_the_shield_holds_against_each_other_step_aside_and_the_formation_goes_on() {
+    let mut s = cdpr_tests::inline(
+        r#"
+name = "deadlock"
+duration_s = 90.0
+seed = 3394122093
+[initial]
+mp_xy = [0.0, 0.0]
+[trajectory]
+waypoints = [[0.0, 0.0], [4.4746, 0.4775]]
+speed_mps = 0.06
+[[obstacles]]
+diameter_m = 0.3339
+height_m = 0.5027
+path = [{ t_s = 0.0, xy = [1.3778, -1.1508] }, { t_s = 7.21, xy = [1.3778, -1.1508] }, { t_s = 15.26, xy = [1.2438, 0.1044] }]
+[[obstacles]]
+diameter_m = 0.3171
+height_m = 0.9245
+path = [{ t_s = 0.0, xy = [2.3464, 0.1462] }]
+"#,
+    );
+    assert!(s.params.shield.sidestep_after_s > 0.0, "on by default");
+    let stepped = with_policy(&s, true);
+    assert_eq!(stepped.total_collisions(), 0, "{stepped:#?}");
+    assert!(stepped.reached_goal, "{stepped:#?}");
+    s.params.shield.sidestep_after_s = 0.0;
+    let stuck = with_policy(&s, true);
+    assert_eq!(stuck.total_collisions(), 0, "{stuck:#?}");
+    assert!(!stuck.reached_goal && stuck.final_error_m > 1.0, "{stuck:#?}");
+}
