@@ -9,13 +9,15 @@
 //! not show (the state has room for one; `cdpr_oac::attention`), or it sends two bases through
 //! each other to swap their places round the MP. The formation then stands, safe and still,
 //! until the run ends: 3 of the 5 runs of `cdpr eval --in-coordinator --mix two-obstacles
-//! --seed 8100` that missed the goal, with the shield correcting about 0.18 m/s every period.
+//! --seed 8100` that missed the goal, with the shield correcting about 0.18 m/s every period
+//! (stepping aside saves one of them; the wrapped formations of the other two stand again).
 //!
 //! The remedy of multi-robot barrier certificates (Wang, Ames and Egerstedt, "Safety barrier
 //! certificates for collisions-free multirobot systems", IEEE T-RO 2017) is a perturbation
 //! along the barrier; ours is the right-hand rule: a base blocked for
 //! [`SidestepConfig::after_s`] (its command at least [`SidestepConfig::min_command_mps`], what
-//! the shield lets through at most [`SidestepConfig::pass_share`] of it) is given, for
+//! the shield lets through at most [`SidestepConfig::pass_share`] of it, and the whole
+//! formation standing: no base sent faster than [`SidestepConfig::still_mps`]) is given, for
 //! [`SidestepConfig::hold_s`], its command turned a quarter turn clockwise, and the shield
 //! filters that instead. It slides along the obstacle's barrier; two bases pushed into each
 //! other both turn to their right and pass. Then the controller's own command goes on. The
@@ -37,8 +39,13 @@ pub struct SidestepConfig {
     /// A command slower than this is never blocked, m/s.
     pub min_command_mps: f64,
     /// A base is blocked while the shield lets through at most this share of its command's
-    /// speed.
+    /// speed ...
     pub pass_share: f64,
+    /// ... and no base is sent faster than this, m/s: the formation stands. A base held back
+    /// while the others move on is the shield at work, not a deadlock (the APF round the
+    /// paper's high obstacle holds one base against its barrier for over a second, and stepping
+    /// aside there cost it the goal).
+    pub still_mps: f64,
 }
 
 impl Default for SidestepConfig {
@@ -48,6 +55,7 @@ impl Default for SidestepConfig {
             hold_s: 1.5,
             min_command_mps: 0.05,
             pass_share: 0.25,
+            still_mps: 0.03,
         }
     }
 }
@@ -117,13 +125,15 @@ impl Sidestep {
         if self.aside.iter().any(|&n| n > 0) {
             self.periods += 1;
         }
+        let stands = sent.iter().all(|v| v.length() <= c.still_mps);
         for i in 0..NUM_BASES {
             if self.aside[i] > 0 {
                 self.aside[i] -= 1;
                 continue;
             }
             let asked = commands[i].length();
-            let blocked = asked >= c.min_command_mps && sent[i].length() <= c.pass_share * asked;
+            let blocked =
+                stands && asked >= c.min_command_mps && sent[i].length() <= c.pass_share * asked;
             self.blocked[i] = if blocked { self.blocked[i] + 1 } else { 0 };
             if self.blocked[i] >= after {
                 self.blocked[i] = 0;
@@ -171,9 +181,16 @@ mod tests {
         // Slowed by the shield but not held: a third of the command goes out.
         let slowed = [DVec2::new(0.06, 0.0); NUM_BASES];
         let creep = [DVec2::new(0.04, 0.0); NUM_BASES];
+        // Held back while another base moves on.
+        let one_moves = [DVec2::ZERO, DVec2::ZERO, DVec2::ZERO, DVec2::new(0.1, 0.0)];
         for _ in 0..1000 {
             s.observe(&asked, &slowed);
+        }
+        for _ in 0..1000 {
             s.observe(&creep, &[DVec2::ZERO; NUM_BASES]);
+        }
+        for _ in 0..1000 {
+            s.observe(&asked, &one_moves);
         }
         assert_eq!(s.periods(), 0);
         // A blocked stretch broken before a second restarts the count.

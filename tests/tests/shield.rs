@@ -163,32 +163,33 @@ fn a_formation_held_up_by_two_detours_catches_up_and_reaches_the_goal_in_time() 
     assert!(!late.reached_goal, "{late:#?}");
 }
 
-/// Two obstacles, the second high on the path 2.3 m along: past the first, the policy's
-/// teacher (driving in the stall recovery) sends two bases through each other to swap their
-/// places round the MP, the shield holds both still against their commands, and the formation
-/// stands, safe and still, until the run ends. Stepping aside breaks it: held for 1 s, each
-/// turns its command a quarter turn to its right, they pass, and the goal is reached.
-/// Scenario 33 of `cdpr eval --in-coordinator --mix two-obstacles --seed 8100`.
+/// Two high obstacles, the second walking onto the path 1.2 m after the first: past the
+/// first, the policy's teacher (driving in the stall recovery) sends two bases through each
+/// other to swap their places round the MP, the shield holds both still against their
+/// commands, and the formation stands, safe and still, until the run ends. Stepping aside
+/// breaks it: the formation standing for 1 s, each held base turns its command a quarter turn
+/// to its right, they pass, and the goal is reached.
+/// Scenario 278 of `cdpr eval --in-coordinator --mix two-obstacles --seed 8100`.
 #[test]
 fn bases_the_shield_holds_against_each_other_step_aside_and_the_formation_goes_on() {
     let mut s = cdpr_tests::inline(
         r#"
 name = "deadlock"
 duration_s = 90.0
-seed = 3394122093
+seed = 4043840151
 [initial]
 mp_xy = [0.0, 0.0]
 [trajectory]
-waypoints = [[0.0, 0.0], [4.4746, 0.4775]]
+waypoints = [[0.0, 0.0], [4.4531, 0.6481]]
 speed_mps = 0.06
 [[obstacles]]
-diameter_m = 0.3339
-height_m = 0.5027
-path = [{ t_s = 0.0, xy = [1.3778, -1.1508] }, { t_s = 7.21, xy = [1.3778, -1.1508] }, { t_s = 15.26, xy = [1.2438, 0.1044] }]
+diameter_m = 0.3148
+height_m = 0.7964
+path = [{ t_s = 0.0, xy = [1.3927, 0.0623] }]
 [[obstacles]]
-diameter_m = 0.3171
-height_m = 0.9245
-path = [{ t_s = 0.0, xy = [2.3464, 0.1462] }]
+diameter_m = 0.3585
+height_m = 0.9073
+path = [{ t_s = 0.0, xy = [2.5581, -0.2293] }, { t_s = 3.55, xy = [2.5581, -0.2293] }, { t_s = 8.69, xy = [2.4667, 0.3991] }]
 "#,
     );
     assert!(s.params.shield.sidestep_after_s > 0.0, "on by default");
@@ -198,5 +199,8 @@ path = [{ t_s = 0.0, xy = [2.3464, 0.1462] }]
     s.params.shield.sidestep_after_s = 0.0;
     let stuck = with_policy(&s, true);
     assert_eq!(stuck.total_collisions(), 0, "{stuck:#?}");
-    assert!(!stuck.reached_goal && stuck.final_error_m > 1.0, "{stuck:#?}");
+    assert!(
+        !stuck.reached_goal && stuck.final_error_m > 1.0,
+        "{stuck:#?}"
+    );
 }
