@@ -1,6 +1,7 @@
 //! The target `p*_m` the controllers track: where it is on the trajectory, and the target reset
 //! of Section III-A (SPEC section 6).
 
+use cdpr_oac::surface_distance_m;
 use cdpr_proto::msg::ObstacleState;
 use cdpr_proto::path::Polyline;
 use glam::DVec3;
@@ -139,10 +140,9 @@ impl TargetTracker {
         let limit = (self.s_mp_m + self.config.max_lead_m).min(end);
         let on_pace = self.s_target_m + self.speed_mps * dt_s;
         let clear = || {
-            obstacles.iter().all(|o| {
-                (o.p.truncate() - mp.truncate()).length() - o.radius_m()
-                    > self.config.catch_up_clear_m
-            })
+            obstacles
+                .iter()
+                .all(|o| surface_distance_m(mp, o) > self.config.catch_up_clear_m)
         };
         // A late target catches up, never past its schedule; on schedule (every run without a
         // hold-up) it advances exactly as the trajectory's speed has it.
