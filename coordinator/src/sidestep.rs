@@ -26,11 +26,9 @@
 
 use cdpr_proto::NUM_BASES;
 use glam::DVec2;
-use serde::{Deserialize, Serialize};
 
 /// When a base held still by the shield steps aside, and for how long.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct SidestepConfig {
     /// Blocked this long makes a deadlock, s (0: never step aside).
     pub after_s: f64,
@@ -64,7 +62,10 @@ impl Default for SidestepConfig {
 #[derive(Debug, Clone)]
 pub struct Sidestep {
     config: SidestepConfig,
-    dt_s: f64,
+    /// [`SidestepConfig::after_s`] in control periods (0: never).
+    after: u32,
+    /// [`SidestepConfig::hold_s`] in control periods.
+    hold: u32,
     /// Periods each base has been blocked in a row.
     blocked: [u32; NUM_BASES],
     /// Periods each base has still to step aside.
@@ -76,9 +77,15 @@ pub struct Sidestep {
 impl Sidestep {
     /// The watch for a control period of `dt_s`.
     pub fn new(config: SidestepConfig, dt_s: f64) -> Self {
+        let periods = |s: f64| (s / dt_s).round().max(1.0) as u32;
         Self {
+            after: if config.after_s > 0.0 {
+                periods(config.after_s)
+            } else {
+                0
+            },
+            hold: periods(config.hold_s),
             config,
-            dt_s,
             blocked: [0; NUM_BASES],
             aside: [0; NUM_BASES],
             periods: 0,
@@ -117,11 +124,10 @@ impl Sidestep {
     /// After the shield: `commands` the controllers asked for, `sent` what went out.
     pub fn observe(&mut self, commands: &[DVec2; NUM_BASES], sent: &[DVec2; NUM_BASES]) {
         let c = &self.config;
-        if c.after_s <= 0.0 {
+        let (after, hold) = (self.after, self.hold);
+        if after == 0 {
             return;
         }
-        let after = (c.after_s / self.dt_s).round().max(1.0) as u32;
-        let hold = (c.hold_s / self.dt_s).round().max(1.0) as u32;
         if self.aside.iter().any(|&n| n > 0) {
             self.periods += 1;
         }
