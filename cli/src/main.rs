@@ -575,6 +575,8 @@ fn telemetry_line(t_s: f64, c: &CycleOutput) -> String {
         "ttc_taut_residual_m": c.ttc.taut_residual_m,
         "ttc_reseeded": c.ttc.reseeded,
         "ttc_solve_us": c.ttc.solve_us,
+        "recovery": c.recovering,
+        "escape": c.escaping,
         "cycle_us": c.cycle_us,
     })
     .to_string()

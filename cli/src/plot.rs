@@ -568,6 +568,7 @@ pub fn summary_of_trace(scenario: &Scenario, trace: &[TracePoint], mode: &str) -
         shield_max_correction_mps: 0.0,
         shield_mean_correction_mps: 0.0,
         recovery_periods: 0,
+        escape_periods: 0,
     }
 }
 

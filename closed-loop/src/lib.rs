@@ -177,6 +177,7 @@ pub fn run_observed(
                     correction_mps: out.shield.max_correction_mps,
                 },
                 recovering: out.recovering,
+                escaping: out.escaping,
             }
         },
         keep_trace,

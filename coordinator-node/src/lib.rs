@@ -179,6 +179,7 @@ impl Node {
                     ttc_status: "holding".into(),
                     holding: Some(why),
                     recovery: false,
+                    escape: false,
                     cycle_us: 0.0,
                 },
             )

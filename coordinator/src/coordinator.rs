@@ -3,7 +3,7 @@
 //! ```text
 //! snapshot ─► target (progress + reset + gate) ─► TTC (eq. 15-17) ───────┐
 //!          ├► obstacle estimates ─► attention ─► OAC state (28) ─► avoidance ─► fusion (eq. 13-14)
-//!          │                                                                       │ v*_i
+//!          ├► escape planner (a stall among standing obstacles) ─────────────────► │ v*_i
 //!          └──────────────────────────────────────────────────────────► shield ─► u_i
 //! ```
 //!
@@ -15,6 +15,8 @@
 //! ([`crate::shield`]) guards the fused command against all of them. With an avoidance
 //! controller, the crossing gate ([`crate::gate`]) holds the target before the lane of an
 //! obstacle moving across the path, or sends it beyond, before either controller sees it.
+//! Where the formation makes no progress among obstacles that stand, the escape planner
+//! ([`crate::escape`]) replaces the fused command with a way round all of them at once.
 
 use std::time::Instant;
 
@@ -30,6 +32,7 @@ use cdpr_proto::{NUM_BASES, Params};
 use glam::DVec2;
 
 use crate::avoidance::{AvoidanceController, to_action};
+use crate::escape::{Escape, EscapeInput, EscapeStep};
 use crate::fusion;
 use crate::gate::{CrossingGate, GateDecision};
 use crate::recovery::Headway;
@@ -60,8 +63,11 @@ pub struct CycleOutput {
     pub ttc: TtcOutput,
     /// Avoidance controller output, m/s (zero without one).
     pub v_oac: [DVec2; NUM_BASES],
-    /// A fallback drove in place of the avoidance controller ([`crate::recovery`]).
+    /// A fallback drove in place of the avoidance controller: the stall recovery's
+    /// ([`crate::recovery`]) or the escape planner ([`crate::escape`]).
     pub recovering: bool,
+    /// The escape planner drove in place of the fused command ([`crate::escape`]).
+    pub escaping: bool,
     /// Wall time of the whole period (target, TTC, OAC, fusion), us.
     pub cycle_us: f64,
 }
@@ -83,6 +89,7 @@ impl CycleOutput {
             ttc_status: format!("{:?}", self.ttc.status).to_lowercase(),
             holding: None,
             recovery: self.recovering,
+            escape: self.escaping,
             cycle_us: self.cycle_us,
         }
     }
@@ -113,6 +120,8 @@ pub struct Coordinator {
     seeded: bool,
     /// When to cross the lane of an obstacle moving across the path (`None`: off).
     gate: Option<CrossingGate>,
+    /// The way out for a formation no avoidance controller gets past.
+    escape: Escape,
 }
 
 impl Coordinator {
@@ -127,10 +136,10 @@ impl Coordinator {
         // Only a run with an avoidance controller catches up on its schedule: the TTC alone
         // has no target reset, no gate and no detour to be held up by.
         let schedule = &p.schedule;
-        let catch_up_mps = if avoidance.is_some() {
-            schedule.catch_up_mps
+        let (catch_up_mps, max_lag_m) = if avoidance.is_some() {
+            (schedule.catch_up_mps, schedule.max_lag_m)
         } else {
-            0.0
+            (0.0, f64::INFINITY)
         };
         let target = TargetTracker::new(
             scenario.path(),
@@ -138,6 +147,7 @@ impl Coordinator {
             TargetConfig {
                 catch_up_mps,
                 catch_up_clear_m: schedule.clear_m,
+                max_lag_m,
                 ..TargetConfig::default()
             },
         );
@@ -191,6 +201,7 @@ impl Coordinator {
                 .gate
                 .enabled
                 .then(|| CrossingGate::new(params.gate.clone())),
+            escape: Escape::new(&params.escape, &params.robot, params.sim.control_period_s),
         }
     }
 
@@ -212,6 +223,7 @@ impl Coordinator {
     pub fn held(&mut self) {
         self.prev_commands = [DVec2::ZERO; NUM_BASES];
         self.sidestep.reset();
+        self.escape.reset();
         self.prev_action = [0.0; ACTION_DIM];
         if let Some(s) = &mut self.shield {
             s.held();
@@ -236,6 +248,11 @@ impl Coordinator {
     /// The target tracker.
     pub fn target(&self) -> &TargetTracker {
         &self.target
+    }
+
+    /// The escape planner.
+    pub fn escape(&self) -> &Escape {
+        &self.escape
     }
 
     /// One control period from a measured snapshot.
@@ -344,13 +361,43 @@ impl Coordinator {
                 .fold(0.0, f64::max),
             None => 0.0,
         };
-        // While the avoidance controller dominates, the TTC's reference follows the measured
-        // bases instead of pulling them back to where the TTC alone would have them.
-        if alpha > REFERENCE_FOLLOWS_ABOVE_ALPHA {
+        // A formation no avoidance controller gets past is driven round all the obstacles near
+        // at once, back to the path beyond them.
+        let escape = match &self.avoidance {
+            Some(_) => {
+                let input = EscapeInput {
+                    path: self.target.path(),
+                    s_mp_m: target.s_mp_m,
+                    mp: snap.mp,
+                    bases: &snap.bases,
+                    obstacles: &snap.obstacles,
+                    obstacle_near: alpha > 0.0,
+                    gated: !matches!(gate, GateDecision::Open),
+                    target_z_m: target.p.z,
+                };
+                let tracker = &self.tracker;
+                self.escape.step(&input, |id| tracker.velocity(id))
+            }
+            None => EscapeStep::Idle,
+        };
+        if let EscapeStep::Done { s_m } = escape {
+            // Back on the path beyond the obstacles: the target there, the avoidance controller
+            // deciding afresh.
+            self.target.jump_to(s_m);
+            if let Some(a) = &mut self.avoidance {
+                a.reset();
+            }
+        }
+        let escaping = matches!(escape, EscapeStep::Drive(_));
+        // While the avoidance controller dominates, or the escape drives, the TTC's reference
+        // follows the measured bases instead of pulling them back to where the TTC alone would
+        // have them.
+        if alpha > REFERENCE_FOLLOWS_ABOVE_ALPHA || escaping {
             self.ttc.reset();
         }
         let ttc = self.ttc.step(target.p, &snap.bases, snap.mp);
         let v_oac = match &mut self.avoidance {
+            Some(_) if escaping => [DVec2::ZERO; NUM_BASES],
             Some(oac) => {
                 oac.headway(&Headway {
                     s_mp_m: target.s_mp_m,
@@ -366,7 +413,15 @@ impl Coordinator {
         // An infeasible TTC step holds still: its velocities are zero already.
         debug_assert!(ttc.status != TtcStatus::Infeasible || ttc.v_mps == [DVec2::ZERO; NUM_BASES]);
         let v_max = self.params.robot.v_max_mps;
-        let fused = fusion::fuse(alpha, &v_oac, &ttc.v_mps).map(|v| clamp_norm(v, v_max));
+        let fused = match escape {
+            EscapeStep::Drive(v) => v,
+            _ => fusion::fuse(alpha, &v_oac, &ttc.v_mps),
+        }
+        .map(|v| clamp_norm(v, v_max));
+        if escaping {
+            // The avoidance controller's state shows what the bases were sent.
+            self.prev_action = to_action(&fused);
+        }
         let shield = match &mut self.shield {
             Some(shield) => {
                 let moving = MovingObstacle::all(&snap.obstacles, &self.tracker);
@@ -389,7 +444,8 @@ impl Coordinator {
             alpha,
             ttc,
             v_oac,
-            recovering: self.avoidance.as_ref().is_some_and(|a| a.recovering()),
+            recovering: escaping || self.avoidance.as_ref().is_some_and(|a| a.recovering()),
+            escaping,
             cycle_us: start.elapsed().as_secs_f64() * 1e6,
         }
     }

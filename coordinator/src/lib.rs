@@ -8,6 +8,8 @@
 //! - [`avoidance`]: the controller interface and the artificial potential field.
 //! - [`fusion`]: eq. 13-14.
 //! - [`recovery`]: a fallback avoidance controller for the primary one's stalls.
+//! - [`escape`]: a way planned round all the obstacles near, for a formation no avoidance
+//!   controller gets past.
 //! - [`shield`]: the safety filter every command goes through (a control barrier function QP).
 //! - [`sidestep`]: a base the shield holds still against its command steps aside.
 //! - [`coordinator`]: one control period, all of the above.
@@ -19,6 +21,7 @@
 
 pub mod avoidance;
 pub mod coordinator;
+pub mod escape;
 pub mod fusion;
 pub mod gate;
 pub mod recovery;

@@ -41,6 +41,11 @@ pub struct TargetConfig {
     pub catch_up_mps: f64,
     /// ... only while every obstacle's surface is farther than this from the MP, m.
     pub catch_up_clear_m: f64,
+    /// The target is never more than this arc length behind the MP's projection, m (infinite:
+    /// no bound; [`cdpr_proto::params::ScheduleParams::max_lag_m`]). Round an obstacle the
+    /// avoidance controller heads for a point beyond it while the target waits behind; a MP
+    /// that comes out ahead of its target is not held back waiting for it.
+    pub max_lag_m: f64,
 }
 
 impl Default for TargetConfig {
@@ -55,6 +60,7 @@ impl Default for TargetConfig {
             avoidance_lookbehind_m: 0.6,
             catch_up_mps: 0.0,
             catch_up_clear_m: 0.8,
+            max_lag_m: f64::INFINITY,
         }
     }
 }
@@ -152,7 +158,9 @@ impl TargetTracker {
         } else {
             on_pace
         };
-        self.s_target_m = next.min(limit.max(self.s_target_m));
+        self.s_target_m = next
+            .min(limit.max(self.s_target_m))
+            .max(self.s_mp_m - self.config.max_lag_m);
         let s = self.reset(self.s_target_m, obstacles);
         Target {
             p: self.path.point_at(s),
@@ -338,6 +346,30 @@ mod tests {
             s = n;
         }
         assert!(t.late_m() > 0.09, "{}", t.late_m());
+    }
+
+    #[test]
+    fn a_mp_ahead_of_its_target_takes_it_along_no_more_than_the_lag_behind() {
+        let config = TargetConfig {
+            max_lag_m: 0.05,
+            ..TargetConfig::default()
+        };
+        let mut t = TargetTracker::new(line(), 0.1, config);
+        let at = |x: f64| DVec3::new(x, 0.0, 0.26);
+        // Tracking from the start: the bound never acts (the target leads the MP).
+        let s = t.advance(0.02, at(0.0), &[]).s_m;
+        assert!((s - 0.002).abs() < 1e-12);
+        // The MP comes out 0.4 m ahead (a detour towards a point beyond an obstacle): the
+        // target at once 0.05 m behind it, then on at the trajectory's pace.
+        let s = t.advance(0.02, at(0.4), &[]).s_m;
+        assert!((s - 0.35).abs() < 1e-12, "{s}");
+        let next = t.advance(0.02, at(0.4), &[]).s_m;
+        assert!((next - 0.352).abs() < 1e-12, "{next}");
+        // Unbounded (the default, and the TTC alone): the target stays behind.
+        let mut t = TargetTracker::new(line(), 0.1, TargetConfig::default());
+        t.advance(0.02, at(0.0), &[]);
+        let s = t.advance(0.02, at(0.4), &[]).s_m;
+        assert!((s - 0.004).abs() < 1e-12, "{s}");
     }
 
     #[test]

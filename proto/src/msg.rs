@@ -331,6 +331,9 @@ pub struct Telemetry {
     /// The stall recovery's fallback drove in place of the avoidance controller.
     #[serde(default)]
     pub recovery: bool,
+    /// The escape planner drove in place of the fused command (`recovery` is set too).
+    #[serde(default)]
+    pub escape: bool,
     /// Compute time of the period, us.
     pub cycle_us: f64,
 }

@@ -592,6 +592,11 @@ pub struct ScheduleParams {
     /// The target catches up only while every obstacle's surface is farther than this from the
     /// MP horizontally, m: near one, the avoidance controller sets the pace.
     pub clear_m: f64,
+    /// With an avoidance controller the target is never more than this far (arc length) behind
+    /// the MP's projection on the path, m (`inf`: no bound). Round an obstacle the controller
+    /// heads for a point beyond it while the target waits behind; without the bound a MP that
+    /// came out ahead stood waiting for its target.
+    pub max_lag_m: f64,
 }
 
 impl Default for ScheduleParams {
@@ -599,6 +604,7 @@ impl Default for ScheduleParams {
         Self {
             catch_up_mps: 0.08,
             clear_m: 0.8,
+            max_lag_m: 0.05,
         }
     }
 }
@@ -609,6 +615,64 @@ impl ScheduleParams {
         let f = |name: &str| format!("{prefix}{name}");
         check_range(&f("catch_up_mps"), self.catch_up_mps, 0.0, 1.0)?;
         check_non_negative(&f("clear_m"), self.clear_m)?;
+        if self.max_lag_m.is_nan() || self.max_lag_m < 0.0 {
+            return Err(ConfigError::invalid(
+                f("max_lag_m"),
+                self.max_lag_m,
+                "must be >= 0 (inf: no bound)",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The escape planner (`cdpr_coordinator::escape`): a formation that makes no progress along
+/// the path for [`EscapeParams::after_s`] while the obstacles near it stand still is driven out
+/// along a way planned round all of them at once, back to the path beyond them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EscapeParams {
+    /// No progress along the path for this long, with an obstacle near and every near one
+    /// standing, starts an escape, s (0: never). The stall recovery's teacher takes over after
+    /// 4 s; this gives it time to get by first.
+    pub after_s: f64,
+    /// The planned way keeps this far from every obstacle's surface where it can, m: the
+    /// formation's reach round the MP (0.47 m) and a margin.
+    pub clearance_m: f64,
+    /// The MP's speed along the planned way, m/s (the bases' top speed is 0.2: the rest is
+    /// for keeping the formation's shape).
+    pub speed_mps: f64,
+    /// An obstacle slower than this (estimated) stands, m/s.
+    pub standing_mps: f64,
+    /// Obstacles whose surface is nearer the MP than this are planned round and must stand, m.
+    pub near_m: f64,
+    /// The longest escape, s: then the avoidance controller drives again.
+    pub max_s: f64,
+}
+
+impl Default for EscapeParams {
+    fn default() -> Self {
+        Self {
+            after_s: 8.0,
+            clearance_m: 0.6,
+            speed_mps: 0.15,
+            standing_mps: 0.03,
+            near_m: 2.5,
+            max_s: 40.0,
+        }
+    }
+}
+
+impl EscapeParams {
+    /// Checks ranges; the error names the field.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{prefix}{name}");
+        check_non_negative(&f("after_s"), self.after_s)?;
+        check_range(&f("clearance_m"), self.clearance_m, 0.0, 2.0)?;
+        check_range(&f("speed_mps"), self.speed_mps, 0.0, 1.0)?;
+        check_non_negative(&f("standing_mps"), self.standing_mps)?;
+        check_range(&f("near_m"), self.near_m, 0.0, 20.0)?;
+        check_positive(&f("max_s"), self.max_s)?;
         Ok(())
     }
 }
@@ -635,6 +699,8 @@ pub struct Params {
     pub gate: GateParams,
     /// The target's schedule: catching up after a hold-up.
     pub schedule: ScheduleParams,
+    /// The escape planner for a formation no avoidance controller gets past.
+    pub escape: EscapeParams,
 }
 
 impl Params {
@@ -649,6 +715,7 @@ impl Params {
         self.shield.validate("shield.")?;
         self.gate.validate("gate.")?;
         self.schedule.validate("schedule.")?;
+        self.escape.validate("escape.")?;
         if self.shield.reach_max_m >= self.robot.cable_length_m {
             return Err(ConfigError::invalid(
                 "shield.reach_max_m",

@@ -79,6 +79,7 @@ fn telemetry(seq: u64) -> Telemetry {
         ttc_status: "solved".into(),
         holding: None,
         recovery: false,
+        escape: false,
         cycle_us: 900.0,
     }
 }

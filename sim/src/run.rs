@@ -77,6 +77,10 @@ pub struct Summary {
     /// controller.
     #[serde(default)]
     pub recovery_periods: u64,
+    /// Of those, the control periods in which the escape planner drove in place of the fused
+    /// command.
+    #[serde(default)]
+    pub escape_periods: u64,
 }
 
 /// What the safety shield did in one period, as the recorder counts it.
@@ -129,6 +133,8 @@ pub struct Recorder {
     pub ttc_infeasible_periods: u64,
     /// Periods in which the stall recovery's fallback drove.
     pub recovery_periods: u64,
+    /// Periods in which the escape planner drove.
+    pub escape_periods: u64,
     shield_active: u64,
     shield_infeasible: u64,
     shield_max_correction: f64,
@@ -154,6 +160,7 @@ impl Recorder {
             at_goal_s: None,
             ttc_infeasible_periods: 0,
             recovery_periods: 0,
+            escape_periods: 0,
             shield_active: 0,
             shield_infeasible: 0,
             shield_max_correction: 0.0,
@@ -249,6 +256,7 @@ impl Recorder {
             ttc_infeasible_periods: self.ttc_infeasible_periods,
             shield_active_periods: self.shield_active,
             recovery_periods: self.recovery_periods,
+            escape_periods: self.escape_periods,
             shield_infeasible_periods: self.shield_infeasible,
             shield_max_correction_mps: self.shield_max_correction,
             shield_mean_correction_mps: if self.shield_active > 0 {
@@ -296,6 +304,7 @@ impl FormationFollower {
             ttc_infeasible: false,
             shield: ShieldReport::default(),
             recovering: false,
+            escaping: false,
         }
     }
 
@@ -339,6 +348,8 @@ pub struct Control {
     pub shield: ShieldReport,
     /// Whether its stall recovery's fallback drove.
     pub recovering: bool,
+    /// Whether its escape planner drove.
+    pub escaping: bool,
 }
 
 /// Runs a scenario in process: each period the controller sees the motion-capture snapshot and
@@ -368,6 +379,7 @@ where
         rec.ttc_infeasible_periods += control.ttc_infeasible as u64;
         rec.record_shield(&control.shield);
         rec.recovery_periods += control.recovering as u64;
+        rec.escape_periods += control.escaping as u64;
         rec.record(&world, &rep, target);
         if (k + 1) % per_second == 0 || k + 1 == periods {
             progress(&Progress {

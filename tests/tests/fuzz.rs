@@ -210,6 +210,7 @@ fn every_decoder_refuses_garbage_without_panicking() {
         ttc_status: "solved".into(),
         holding: None,
         recovery: false,
+        escape: false,
         cycle_us: 800.0,
     };
     // Telemetry carries no limits of its own: only that it decodes or is refused.

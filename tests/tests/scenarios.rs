@@ -34,7 +34,8 @@ fn every_shipped_scenario_parses() {
             "short-beat",
             "stall",
             "straight",
-            "two-obstacles"
+            "two-obstacles",
+            "wrapped"
         ]
     );
 }

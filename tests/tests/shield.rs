@@ -61,10 +61,12 @@ fn every_shipped_scenario_is_contact_free_behind_the_shield() {
 
 /// `scenarios/stall.toml`: the committed policy stalls beside the second obstacle (no contact,
 /// the goal missed) on its own; with the stall recovery its teacher drives from the stall until
-/// the target lies beyond that obstacle, and the goal is reached without a contact.
+/// the target lies beyond that obstacle, and the goal is reached without a contact. (The escape
+/// planner, off here, would get it there too: the recovery acts first.)
 #[test]
 fn the_stall_recovery_takes_the_formation_past_the_obstacle_the_policy_stalls_at() {
-    let s = scenario("stall");
+    let mut s = scenario("stall");
+    s.params.escape.after_s = 0.0;
     let run = |recovery: bool| with_policy_recovering(&s, true, recovery);
     let alone = run(false);
     assert!(!alone.reached_goal, "{alone:#?}");
@@ -146,19 +148,42 @@ fn the_shield_keeps_every_controller_off_an_obstacle_that_never_stops_better_tha
     }
 }
 
-/// `scenarios/held-up.toml`: two obstacles on a 4.5 m path with the paper's 15 s to spare; the
-/// detours leave the formation about 17 s behind the trajectory's schedule. Tracking on at the
-/// path's speed it misses the goal; the late target catches up on the clear stretch after the
-/// second obstacle and the goal is reached, without a contact either way.
+/// `scenarios/held-up.toml`: two obstacles on a 4.5 m path with the paper's 15 s to spare. Round
+/// them the MP heads for points beyond each while its target waits behind, and the formation
+/// comes out ahead of its target and stands waiting for it: with nothing else (the escape
+/// planner off) it ends about 17 s behind the trajectory's schedule and misses the goal. Either
+/// remedy of the target's schedule gets it there in time, without a contact: the target taken
+/// along by a MP ahead of it (`max_lag_m`), or a late target catching up on the clear stretch
+/// after the second obstacle (`catch_up_mps`).
 #[test]
 fn a_formation_held_up_by_two_detours_catches_up_and_reaches_the_goal_in_time() {
     let mut s = scenario("held-up");
-    assert!(s.params.schedule.catch_up_mps > 0.0, "on by default");
-    let caught_up = with_policy(&s, true);
-    assert_eq!(caught_up.total_collisions(), 0, "{caught_up:#?}");
-    assert!(caught_up.reached_goal, "{caught_up:#?}");
-    s.params.schedule.catch_up_mps = 0.0;
-    let late = with_policy(&s, true);
+    let schedule = s.params.schedule.clone();
+    assert!(
+        schedule.catch_up_mps > 0.0 && schedule.max_lag_m.is_finite(),
+        "on by default"
+    );
+    s.params.escape.after_s = 0.0;
+    let run = |s: &Scenario, catch_up_mps: f64, max_lag_m: f64| {
+        let mut s = s.clone();
+        s.params.schedule.catch_up_mps = catch_up_mps;
+        s.params.schedule.max_lag_m = max_lag_m;
+        with_policy(&s, true)
+    };
+    for (catch_up, lag) in [
+        (schedule.catch_up_mps, schedule.max_lag_m),
+        (schedule.catch_up_mps, f64::INFINITY),
+        (0.0, schedule.max_lag_m),
+    ] {
+        let on_time = run(&s, catch_up, lag);
+        assert_eq!(
+            on_time.total_collisions(),
+            0,
+            "{catch_up} {lag}: {on_time:#?}"
+        );
+        assert!(on_time.reached_goal, "{catch_up} {lag}: {on_time:#?}");
+    }
+    let late = run(&s, 0.0, f64::INFINITY);
     assert_eq!(late.total_collisions(), 0, "{late:#?}");
     assert!(!late.reached_goal, "{late:#?}");
 }
@@ -193,6 +218,11 @@ path = [{ t_s = 0.0, xy = [2.5581, -0.2293] }, { t_s = 3.55, xy = [2.5581, -0.22
 "#,
     );
     assert!(s.params.shield.sidestep_after_s > 0.0, "on by default");
+    // The deadlock as it was found: the target left behind the MP (no lag bound: by default
+    // the target, taken along, leads the formation elsewhere before it arises) and no escape
+    // planner (it would get the standing formation out later).
+    s.params.schedule.max_lag_m = f64::INFINITY;
+    s.params.escape.after_s = 0.0;
     let stepped = with_policy(&s, true);
     assert_eq!(stepped.total_collisions(), 0, "{stepped:#?}");
     assert!(stepped.reached_goal, "{stepped:#?}");
@@ -202,5 +232,29 @@ path = [{ t_s = 0.0, xy = [2.5581, -0.2293] }, { t_s = 3.55, xy = [2.5581, -0.22
     assert!(
         !stuck.reached_goal && stuck.final_error_m > 1.0,
         "{stuck:#?}"
+    );
+}
+
+/// `scenarios/wrapped.toml`: two high obstacles walk onto the path; round the first, the
+/// formation is caught between the two, and neither the policy nor, in the stall recovery, its
+/// teacher gets it out (each sees one obstacle, and the way round that one runs into the
+/// other). Without the escape planner the formation turns on the spot, safe, until the run
+/// ends, far from the goal; with it, the formation is driven out along a way planned round both
+/// and the goal is reached. No contact either way.
+#[test]
+fn a_formation_caught_between_two_obstacles_escapes_along_a_planned_way_and_reaches_the_goal() {
+    let mut s = scenario("wrapped");
+    assert!(s.params.escape.after_s > 0.0, "on by default");
+    let escaped = with_policy(&s, true);
+    assert_eq!(escaped.total_collisions(), 0, "{escaped:#?}");
+    assert!(escaped.reached_goal, "{escaped:#?}");
+    assert!(escaped.escape_periods > 0, "{escaped:#?}");
+    s.params.escape.after_s = 0.0;
+    let caught = with_policy(&s, true);
+    assert_eq!(caught.total_collisions(), 0, "{caught:#?}");
+    assert_eq!(caught.escape_periods, 0);
+    assert!(
+        !caught.reached_goal && caught.final_error_m > 1.0,
+        "{caught:#?}"
     );
 }

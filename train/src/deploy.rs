@@ -515,6 +515,9 @@ pub struct ScenarioOutcome {
     /// Periods in which the stall recovery's fallback drove.
     #[serde(default)]
     pub recovery_periods: u64,
+    /// Of those, periods in which the escape planner drove.
+    #[serde(default)]
+    pub escape_periods: u64,
 }
 
 impl ScenarioOutcome {
@@ -568,6 +571,9 @@ pub struct CoordinatorReport {
     /// Scenarios in which the stall recovery's fallback drove at least once.
     #[serde(default)]
     pub recovery_rate: f64,
+    /// Scenarios in which the escape planner drove at least once.
+    #[serde(default)]
+    pub escape_rate: f64,
     /// Wall time, s.
     pub wall_s: f64,
 }
@@ -617,6 +623,7 @@ fn outcome_of(index: usize, scenario: &Scenario, s: &Summary) -> ScenarioOutcome
         shield_infeasible_periods: s.shield_infeasible_periods,
         shield_mean_correction_mps: s.shield_mean_correction_mps,
         recovery_periods: s.recovery_periods,
+        escape_periods: s.escape_periods,
     }
 }
 
@@ -724,6 +731,7 @@ pub fn evaluate_in_coordinator(
             0.0
         },
         recovery_rate: rate(&|o| o.recovery_periods > 0),
+        escape_rate: rate(&|o| o.escape_periods > 0),
         wall_s: start.elapsed().as_secs_f64(),
     };
     Ok((report, out))
