@@ -12,7 +12,8 @@
 //!
 //! What a navigation stack does there is plan in the map rather than react to the nearest
 //! thing: [`Escape`] watches the MP's progress along the path and, when it has made none for
-//! [`EscapeParams::after_s`] while an obstacle is near and every obstacle near stands still,
+//! [`EscapeParams::after_s`] while an obstacle is near and every obstacle near stood still (the
+//! whole time: a pacing obstacle stands for a moment as it turns),
 //! plans a way for the MP round all of them at once ([`plan_way`]: A* on a grid whose cells
 //! cost more the nearer they lie to an obstacle, every obstacle's footprint widened by the
 //! formation's reach and a margin), to the first point of the path clear of them all beyond
@@ -431,12 +432,16 @@ impl Escape {
             let r = bases.iter().map(|b| (*b - mp).length()).sum::<f64>() / NUM_BASES as f64;
             return EscapeStep::Drive(keep_square(mp, &bases, v_mp, r, self.robot.v_max_mps));
         }
-        // The watch: progress along the path, counted while an obstacle is near.
+        // The watch: progress along the path, counted while an obstacle is near and every one
+        // near stands (a pacing obstacle slows to nearly nothing as it turns: the whole window
+        // must see it stand).
         let remaining = input.path.length_m() - input.s_mp_m;
         if input.s_mp_m > self.best_s_m + MIN_PROGRESS_M
             || !input.obstacle_near
             || input.gated
             || remaining < GOAL_MARGIN_M
+            || !standing
+            || near.is_empty()
         {
             self.best_s_m = input.s_mp_m;
             self.still_periods = 0;
@@ -444,7 +449,7 @@ impl Escape {
         }
         self.still_periods += 1;
         let after = (self.params.after_s / period).round() as u64;
-        if self.still_periods < after || !standing || near.is_empty() {
+        if self.still_periods < after {
             return EscapeStep::Idle;
         }
         let rejoin_s = rejoin_s(input.path, input.s_mp_m, &disks, self.params.clearance_m);
@@ -674,6 +679,18 @@ mod tests {
         let mut e = escape();
         let moving = |_| DVec2::new(0.0, 0.05);
         assert!((0..2 * window).all(|_| e.step(&w.input(1.2), moving) == EscapeStep::Idle));
+        // Pacing: it stands still only as it turns, for a moment every 4 s; never a whole window.
+        let mut e = escape();
+        let idle = (0..4 * window).all(|k| {
+            let turning = k % 200 < 10;
+            let v = if turning {
+                DVec2::ZERO
+            } else {
+                DVec2::new(0.0, 0.1)
+            };
+            e.step(&w.input(1.2), |_| v) == EscapeStep::Idle
+        });
+        assert!(idle);
         // Waiting at the crossing gate, or nothing near: a planned wait, no stall.
         for (gated, near) in [(true, true), (false, false)] {
             let mut e = escape();

@@ -633,7 +633,7 @@ impl ScheduleParams {
 #[serde(default, deny_unknown_fields)]
 pub struct EscapeParams {
     /// No progress along the path for this long, with an obstacle near and every near one
-    /// standing, starts an escape, s (0: never). The stall recovery's teacher takes over after
+    /// standing the whole time, starts an escape, s (0: never). The stall recovery's teacher takes over after
     /// 4 s; this gives it time to get by first.
     pub after_s: f64,
     /// The planned way keeps this far from every obstacle's surface where it can, m: the
@@ -812,6 +812,17 @@ mod tests {
             e,
             "p.toml:2: schedule.catch_up_mps = -0.1: must lie in [0, 1]"
         );
+        // The lag bound may be infinite (no bound), never negative.
+        let p = Params::from_toml_str("[schedule]\nmax_lag_m = inf\n", "p.toml").unwrap();
+        assert_eq!(p.schedule.max_lag_m, f64::INFINITY);
+        let e = Params::from_toml_str("[schedule]\nmax_lag_m = -0.05\n", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("schedule.max_lag_m = -0.05"), "{e}");
+        let e = Params::from_toml_str("[escape]\nmax_s = 0.0\n", "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("escape.max_s"), "{e}");
     }
 
     #[test]
