@@ -368,12 +368,12 @@ impl Coordinator {
                 let input = EscapeInput {
                     path: self.target.path(),
                     s_mp_m: target.s_mp_m,
+                    s_target_m: target.s_nominal_m,
                     mp: snap.mp,
                     bases: &snap.bases,
                     obstacles: &snap.obstacles,
                     obstacle_near: alpha > 0.0,
                     gated: !matches!(gate, GateDecision::Open),
-                    target_z_m: target.p.z,
                 };
                 let tracker = &self.tracker;
                 self.escape.step(&input, |id| tracker.velocity(id))

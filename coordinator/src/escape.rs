@@ -61,6 +61,9 @@ pub const MIN_PROGRESS_M: f64 = 0.05;
 pub const GOAL_MARGIN_M: f64 = 0.1;
 /// The way is planned again this often, s.
 pub const REPLAN_S: f64 = 1.0;
+/// A stall needs the target at least this far ahead of the MP along the path, m (it leads by
+/// up to 0.10 m while the MP is held up; a MP ahead of the trajectory's time waits for it).
+pub const TARGET_LEADS_M: f64 = 0.05;
 
 /// A disk to plan round: an obstacle's footprint, in the plane, m.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -296,6 +299,9 @@ pub struct EscapeInput<'a> {
     pub path: &'a Polyline,
     /// Arc length of the MP's projection on the path, m.
     pub s_mp_m: f64,
+    /// Arc length of the nominal target (before its reset), m: a formation whose target does
+    /// not lead it waits for the trajectory's time, and is not stalled.
+    pub s_target_m: f64,
     /// The measured MP, m, F_I.
     pub mp: DVec3,
     /// The measured bases, m, F_I.
@@ -307,8 +313,6 @@ pub struct EscapeInput<'a> {
     /// Whether the crossing gate decides the target this period (waiting before an obstacle's
     /// lane, or crossing it): a planned wait, not a stall.
     pub gated: bool,
-    /// The target's height, m: the square that hangs the MP there.
-    pub target_z_m: f64,
 }
 
 /// What the escape does this period.
@@ -442,6 +446,7 @@ impl Escape {
             || remaining < GOAL_MARGIN_M
             || !standing
             || near.is_empty()
+            || input.s_target_m < input.s_mp_m + TARGET_LEADS_M
         {
             self.best_s_m = input.s_mp_m;
             self.still_periods = 0;
@@ -622,12 +627,12 @@ mod tests {
             EscapeInput {
                 path: &self.path,
                 s_mp_m: x,
+                s_target_m: x + 0.1,
                 mp: DVec3::new(x, 0.0, 0.26),
                 bases: &self.bases,
                 obstacles: &self.obstacles,
                 obstacle_near: true,
                 gated: false,
-                target_z_m: 0.26,
             }
         }
     }
@@ -691,6 +696,16 @@ mod tests {
             e.step(&w.input(1.2), |_| v) == EscapeStep::Idle
         });
         assert!(idle);
+        // Standing ahead of its target (ahead of the trajectory's time): it waits, no stall.
+        let mut e = escape();
+        let waiting = (0..2 * window).all(|_| {
+            let input = EscapeInput {
+                s_target_m: 1.1,
+                ..w.input(1.2)
+            };
+            e.step(&input, standing) == EscapeStep::Idle
+        });
+        assert!(waiting);
         // Waiting at the crossing gate, or nothing near: a planned wait, no stall.
         for (gated, near) in [(true, true), (false, false)] {
             let mut e = escape();

@@ -41,10 +41,11 @@ pub struct TargetConfig {
     pub catch_up_mps: f64,
     /// ... only while every obstacle's surface is farther than this from the MP, m.
     pub catch_up_clear_m: f64,
-    /// The target is never more than this arc length behind the MP's projection, m (infinite:
-    /// no bound; [`cdpr_proto::params::ScheduleParams::max_lag_m`]). Round an obstacle the
-    /// avoidance controller heads for a point beyond it while the target waits behind; a MP
-    /// that comes out ahead of its target is not held back waiting for it.
+    /// The target is never more than this arc length behind the MP's projection, nor taken
+    /// past its schedule by it, m (infinite: no bound;
+    /// [`cdpr_proto::params::ScheduleParams::max_lag_m`]). Round an obstacle the avoidance
+    /// controller heads for a point beyond it while the target waits behind; a MP that comes
+    /// out ahead of a late target is not held back waiting for it.
     pub max_lag_m: f64,
 }
 
@@ -158,9 +159,10 @@ impl TargetTracker {
         } else {
             on_pace
         };
-        self.s_target_m = next
-            .min(limit.max(self.s_target_m))
-            .max(self.s_mp_m - self.config.max_lag_m);
+        // A MP ahead of its target takes it along, never past its schedule: ahead of the
+        // trajectory's time the formation waits for it.
+        let taken_along = (self.s_mp_m - self.config.max_lag_m).min(self.s_schedule_m);
+        self.s_target_m = next.min(limit.max(self.s_target_m)).max(taken_along);
         let s = self.reset(self.s_target_m, obstacles);
         Target {
             p: self.path.point_at(s),
@@ -359,12 +361,19 @@ mod tests {
         // Tracking from the start: the bound never acts (the target leads the MP).
         let s = t.advance(0.02, at(0.0), &[]).s_m;
         assert!((s - 0.002).abs() < 1e-12);
-        // The MP comes out 0.4 m ahead (a detour towards a point beyond an obstacle): the
-        // target at once 0.05 m behind it, then on at the trajectory's pace.
+        // Held up for 5 s (the schedule 0.5 m on, the target 0.1 m), the MP comes out 0.4 m
+        // along (a detour towards a point beyond an obstacle): the target at once 0.05 m
+        // behind it, then on at the trajectory's pace.
+        for _ in 0..249 {
+            t.advance(0.02, at(0.0), &[]);
+        }
         let s = t.advance(0.02, at(0.4), &[]).s_m;
         assert!((s - 0.35).abs() < 1e-12, "{s}");
         let next = t.advance(0.02, at(0.4), &[]).s_m;
         assert!((next - 0.352).abs() < 1e-12, "{next}");
+        // Never past its schedule: a MP ahead of the trajectory's time waits for its target.
+        let s = t.advance(0.02, at(1.5), &[]).s_m;
+        assert!((s - 0.506).abs() < 1e-12, "{s}");
         // Unbounded (the default, and the TTC alone): the target stays behind.
         let mut t = TargetTracker::new(line(), 0.1, TargetConfig::default());
         t.advance(0.02, at(0.0), &[]);

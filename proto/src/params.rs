@@ -593,9 +593,9 @@ pub struct ScheduleParams {
     /// MP horizontally, m: near one, the avoidance controller sets the pace.
     pub clear_m: f64,
     /// With an avoidance controller the target is never more than this far (arc length) behind
-    /// the MP's projection on the path, m (`inf`: no bound). Round an obstacle the controller
-    /// heads for a point beyond it while the target waits behind; without the bound a MP that
-    /// came out ahead stood waiting for its target.
+    /// the MP's projection on the path, nor taken past its schedule, m (`inf`: no bound). Round
+    /// an obstacle the controller heads for a point beyond it while the target waits behind;
+    /// without the bound a MP that came out ahead stood waiting for its late target.
     pub max_lag_m: f64,
 }
 

@@ -148,13 +148,12 @@ fn the_shield_keeps_every_controller_off_an_obstacle_that_never_stops_better_tha
     }
 }
 
-/// `scenarios/held-up.toml`: two obstacles on a 4.5 m path with the paper's 15 s to spare. Round
-/// them the MP heads for points beyond each while its target waits behind, and the formation
-/// comes out ahead of its target and stands waiting for it: with nothing else (the escape
-/// planner off) it ends about 17 s behind the trajectory's schedule and misses the goal. Either
-/// remedy of the target's schedule gets it there in time, without a contact: the target taken
-/// along by a MP ahead of it (`max_lag_m`), or a late target catching up on the clear stretch
-/// after the second obstacle (`catch_up_mps`).
+/// `scenarios/held-up.toml`: two obstacles on a 4.5 m path with the paper's 15 s to spare; the
+/// detours leave the formation behind the trajectory's schedule. Tracking on at the path's
+/// speed it misses the goal, whether or not a MP ahead of its target takes the target along
+/// (`max_lag_m`: never past the schedule); the late target catching up on the clear stretch
+/// after the second obstacle (`catch_up_mps`) gets it there in time. No contact either way; the
+/// escape planner, which gets it there too, off.
 #[test]
 fn a_formation_held_up_by_two_detours_catches_up_and_reaches_the_goal_in_time() {
     let mut s = scenario("held-up");
@@ -170,22 +169,14 @@ fn a_formation_held_up_by_two_detours_catches_up_and_reaches_the_goal_in_time() 
         s.params.schedule.max_lag_m = max_lag_m;
         with_policy(&s, true)
     };
-    for (catch_up, lag) in [
-        (schedule.catch_up_mps, schedule.max_lag_m),
-        (schedule.catch_up_mps, f64::INFINITY),
-        (0.0, schedule.max_lag_m),
-    ] {
-        let on_time = run(&s, catch_up, lag);
-        assert_eq!(
-            on_time.total_collisions(),
-            0,
-            "{catch_up} {lag}: {on_time:#?}"
-        );
-        assert!(on_time.reached_goal, "{catch_up} {lag}: {on_time:#?}");
+    for lag in [schedule.max_lag_m, f64::INFINITY] {
+        let on_time = run(&s, schedule.catch_up_mps, lag);
+        assert_eq!(on_time.total_collisions(), 0, "{lag}: {on_time:#?}");
+        assert!(on_time.reached_goal, "{lag}: {on_time:#?}");
+        let late = run(&s, 0.0, lag);
+        assert_eq!(late.total_collisions(), 0, "{lag}: {late:#?}");
+        assert!(!late.reached_goal, "{lag}: {late:#?}");
     }
-    let late = run(&s, 0.0, f64::INFINITY);
-    assert_eq!(late.total_collisions(), 0, "{late:#?}");
-    assert!(!late.reached_goal, "{late:#?}");
 }
 
 /// Two high obstacles, the second walking onto the path 1.2 m after the first: past the
