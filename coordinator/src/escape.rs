@@ -403,7 +403,8 @@ impl Escape {
         let standing = near
             .iter()
             .all(|o| velocity(o.id).length() < self.params.standing_mps);
-        let disks: Vec<Disk> = near.iter().map(|o| Disk::of(o)).collect();
+        // Only a plan needs the disks: none are built in the idle periods of the 50 Hz loop.
+        let disks = || -> Vec<Disk> { near.iter().map(|o| Disk::of(o)).collect() };
         let mp = input.mp.truncate();
         if let Some(active) = &mut self.active {
             active.periods += 1;
@@ -422,7 +423,7 @@ impl Escape {
             }
             let replan = (REPLAN_S / period).round().max(1.0) as u64;
             if active.periods % replan == 0 {
-                active.way = plan_way(mp, active.rejoin, &disks, self.params.clearance_m);
+                active.way = plan_way(mp, active.rejoin, &disks(), self.params.clearance_m);
             }
             let to_rejoin = active.rejoin - mp;
             let v_mp = if to_rejoin.length() < LOOKAHEAD_M {
@@ -457,6 +458,7 @@ impl Escape {
         if self.still_periods < after {
             return EscapeStep::Idle;
         }
+        let disks = disks();
         let rejoin_s = rejoin_s(input.path, input.s_mp_m, &disks, self.params.clearance_m);
         let rejoin = input.path.point_at(rejoin_s).truncate();
         let way = plan_way(mp, rejoin, &disks, self.params.clearance_m);
