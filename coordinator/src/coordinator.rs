@@ -250,11 +250,6 @@ impl Coordinator {
         &self.target
     }
 
-    /// The escape planner.
-    pub fn escape(&self) -> &Escape {
-        &self.escape
-    }
-
     /// One control period from a measured snapshot.
     pub fn cycle(&mut self, snap: &StateSnapshot) -> CycleOutput {
         let start = Instant::now();

@@ -31,6 +31,7 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
+use cdpr_oac::surface_distance_m;
 use cdpr_proto::NUM_BASES;
 use cdpr_proto::frames::nominal_direction;
 use cdpr_proto::msg::ObstacleState;
@@ -384,13 +385,15 @@ impl Escape {
     }
 
     /// The obstacles to plan round: those whose surface lies within `near_m` of the MP.
-    fn near<'a>(&self, mp: DVec3, obstacles: &'a [ObstacleState]) -> Vec<&'a ObstacleState> {
+    fn near<'a>(
+        &self,
+        mp: DVec3,
+        obstacles: &'a [ObstacleState],
+    ) -> impl Iterator<Item = &'a ObstacleState> + Clone + use<'a> {
+        let near_m = self.params.near_m;
         obstacles
             .iter()
-            .filter(|o| {
-                (mp.truncate() - o.p.truncate()).length() - o.radius_m() < self.params.near_m
-            })
-            .collect()
+            .filter(move |o| surface_distance_m(mp, o) < near_m)
     }
 
     /// One period. `velocity(id)` is an obstacle's estimated velocity.
@@ -399,12 +402,13 @@ impl Escape {
             return EscapeStep::Idle;
         }
         let period = self.period_s;
+        // No allocation in the idle periods of the 50 Hz loop: only a plan collects the disks.
         let near = self.near(input.mp, input.obstacles);
         let standing = near
-            .iter()
+            .clone()
             .all(|o| velocity(o.id).length() < self.params.standing_mps);
-        // Only a plan needs the disks: none are built in the idle periods of the 50 Hz loop.
-        let disks = || -> Vec<Disk> { near.iter().map(|o| Disk::of(o)).collect() };
+        let none_near = near.clone().next().is_none();
+        let disks = || -> Vec<Disk> { near.clone().map(Disk::of).collect() };
         let mp = input.mp.truncate();
         if let Some(active) = &mut self.active {
             active.periods += 1;
@@ -446,7 +450,7 @@ impl Escape {
             || input.gated
             || remaining < GOAL_MARGIN_M
             || !standing
-            || near.is_empty()
+            || none_near
             || input.s_target_m < input.s_mp_m + TARGET_LEADS_M
         {
             self.best_s_m = input.s_mp_m;
