@@ -10,7 +10,8 @@
 //! obstacle came back before it was out.
 //!
 //! So, for the obstacle across the path ahead that moves across it (its speed above
-//! [`GateParams::moving_above_mps`], mostly across the path), the gate decides each period:
+//! [`GateParams::moving_above_mps`], or slower once it has turned back across the path, i.e.
+//! paces; mostly across the path), the gate decides each period:
 //!
 //! - **Hold**: the obstacle is in the formation's corridor (its centre within
 //!   [`GateParams::corridor_half_m`] plus its radius of the path) or heading into it. The
@@ -144,6 +145,11 @@ impl Beat {
         }
     }
 
+    /// It has turned back at an end: it paces (one that walks in to stop never turns back).
+    fn paces(&self) -> bool {
+        self.lo_turned || self.hi_turned
+    }
+
     /// Both ends seen.
     fn known(&self) -> bool {
         self.lo_turned && self.hi_turned && self.hi - self.lo > SIDE_STEP_M
@@ -266,7 +272,7 @@ struct Crossing<'a> {
 /// moment from which the way stays clear, once the MP stands at that offset; the cost is the
 /// wait plus the way back to the path. None if no offset within `max_side_m` ever is.
 fn plan_crossing(c: &GateParams, x: &Crossing) -> Option<Plan> {
-    let speed = x.beat.speed_mps.max(x.v.abs()).max(c.moving_above_mps);
+    let speed = x.beat.speed_mps.max(x.v.abs()).max(TURN_SPEED_MPS);
     let pred = x.beat.predict(x.y, speed.copysign(x.v));
     let period_s = 2.0 * (pred.hi - pred.lo) / speed;
     let reach = pred.lo.abs().max(pred.hi.abs()) + x.half_m + SIDE_STEP_M;
@@ -414,7 +420,10 @@ impl CrossingGate {
             // An obstacle on a known beat stays gated while it slows to turn back.
             let planned = c.plan_beat && beat.known();
             let plan_it = c.plan_beat && (planned || beat.heading != 0);
-            if !planned && (speed < c.moving_above_mps || v_lat.abs() < c.across_share * speed) {
+            // A slow obstacle that has turned back once and moves across paces: gated too.
+            let paces = c.plan_beat && beat.paces() && v_lat.abs() > TURN_SPEED_MPS;
+            let slow = speed < c.moving_above_mps && !paces;
+            if !planned && (slow || v_lat.abs() < c.across_share * speed) {
                 continue;
             }
             let r = 0.5 * o.diameter_m;
@@ -804,6 +813,33 @@ mod tests {
         // Going as soon as the obstacle is out, it comes back into the way.
         let (contact, _) = kinematic_crossing(0.8, 0.18, false);
         assert!(contact.is_some());
+    }
+
+    #[test]
+    fn a_slow_obstacle_is_gated_once_it_has_turned_back_and_not_while_it_walks_in() {
+        // Walking in below `moving_above_mps`, it is the avoidance controller's (it may stop
+        // on the path, to be gone round or passed over).
+        let mut g = CrossingGate::new(GateParams::default());
+        let mp = DVec2::new(0.5, 0.0);
+        let walking_in = |_| DVec2::new(0.0, -0.07);
+        for k in 0..100 {
+            let o = obstacle(2.0, 1.0 - 0.07 * 0.02 * k as f64);
+            assert_eq!(
+                g.decide(&line(), mp, 0.5, &[o], walking_in),
+                GateDecision::Open
+            );
+        }
+        // Turned back, it paces: the gate plans its crossing like a fast one's (out of the
+        // corridor and heading away to an end not seen yet, it says go).
+        let back = |_| DVec2::new(0.0, 0.07);
+        let d = g.decide(&line(), mp, 0.5, &[obstacle(2.0, 0.85)], back);
+        assert!(matches!(d, GateDecision::Go { .. }), "{d:?}");
+        // Slow pacers of `never-stops` (0.05-0.1 m/s) are crossed clear of, on the path or
+        // round an end of the beat (ungated, a 0.09 m/s pacer met the formation in its lane).
+        for (beat_m, speed) in [(0.8, 0.05), (1.2, 0.07), (1.5, 0.09)] {
+            let (contact, past_s) = kinematic_crossing(beat_m, speed, true);
+            assert_crossed_clear(beat_m, speed, contact, past_s);
+        }
     }
 
     #[test]

@@ -505,7 +505,10 @@ pub struct GateParams {
     /// of a slow obstacle walking in to stop on the path costs the paper's scenarios their time
     /// (with 0.04 m/s, 3 of the 8 scenarios of `paper` seed 9600 that missed the goal reached
     /// it once the gate left slow obstacles alone), while below 0.1 m/s the policy gives way to
-    /// most of them on its own (118 of 122 pacing obstacles in `never-stops` seed 7700).
+    /// most of them on its own (118 of 122 pacing obstacles in `never-stops` seed 7700). A
+    /// slower obstacle that has turned back across the path paces, and is gated all the same
+    /// (with `plan_beat`): one walking in to stop never turns back, and a 0.09 m/s pacer left
+    /// to the policy met the formation in its lane.
     pub moving_above_mps: f64,
     /// Share of its speed across the path for an obstacle to count as crossing it.
     pub across_share: f64,
