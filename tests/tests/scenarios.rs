@@ -32,6 +32,7 @@ fn every_shipped_scenario_parses() {
             "low-obstacle",
             "pacing",
             "short-beat",
+            "slow-pacing",
             "stall",
             "straight",
             "two-obstacles",

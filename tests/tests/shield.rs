@@ -110,6 +110,26 @@ fn the_crossing_gate_plans_the_crossing_of_a_short_fast_beat() {
     assert!(unplanned.total_collisions() > 0, "{unplanned:#?}");
 }
 
+/// `scenarios/slow-pacing.toml`: an obstacle pacing across the path at 0.086 m/s, below the
+/// gate's `moving_above_mps`, that reaches the path as the formation does. Once it has turned
+/// back at an end of its beat the gate takes it as pacing and plans the crossing: no contact.
+/// With `plan_beat` off the gate leaves it to the policy, which goes round it on the side it
+/// walks to; it follows the formation into its lane and under the MP.
+#[test]
+fn the_crossing_gate_takes_a_slow_obstacle_that_turned_back_as_pacing() {
+    let mut s = scenario("slow-pacing");
+    assert!(
+        s.params.gate.moving_above_mps > 0.086,
+        "slower than the threshold"
+    );
+    let gated = with_policy(&s, true);
+    assert_eq!(gated.total_collisions(), 0, "{gated:#?}");
+    assert!(gated.reached_goal, "{gated:#?}");
+    s.params.gate.plan_beat = false;
+    let left = with_policy(&s, true);
+    assert!(left.total_collisions() > 0, "{left:#?}");
+}
+
 /// Without an obstacle the shield passes every command through: the same run, to the bit, with
 /// it on and off.
 #[test]
