@@ -636,8 +636,8 @@ impl ScheduleParams {
 #[serde(default, deny_unknown_fields)]
 pub struct EscapeParams {
     /// No progress along the path for this long, with an obstacle near and every near one
-    /// standing the whole time, starts an escape, s (0: never). The stall recovery's teacher takes over after
-    /// 4 s; this gives it time to get by first.
+    /// standing the whole time, starts an escape, s (0: never). The stall recovery's teacher
+    /// takes over after 4 s; this gives it time to get by first.
     pub after_s: f64,
     /// The planned way keeps this far from every obstacle's surface where it can, m: the
     /// formation's reach round the MP (0.47 m) and a margin.

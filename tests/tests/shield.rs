@@ -77,19 +77,28 @@ fn the_stall_recovery_takes_the_formation_past_the_obstacle_the_policy_stalls_at
     assert!(recovered.recovery_periods > 0);
 }
 
+/// The policy behind the shield on `s` as shipped: no contact, the goal reached. Then the same
+/// run with the gate's settings changed by `off`, its summary for the caller to check.
+fn clear_with_the_gate_and_run_without(
+    mut s: Scenario,
+    off: impl FnOnce(&mut cdpr_proto::params::GateParams),
+) -> Summary {
+    let gated = with_policy(&s, true);
+    assert_eq!(gated.total_collisions(), 0, "{}: {gated:#?}", s.name);
+    assert!(gated.reached_goal, "{}: {gated:#?}", s.name);
+    off(&mut s.params.gate);
+    with_policy(&s, true)
+}
+
 /// `scenarios/fast-pacing.toml`: a tall obstacle pacing across the path at nearly the bases'
 /// top speed. Without the crossing gate the formation crawls into its lane at the path's speed
 /// and the obstacle comes back through it (contact, the shield out of commands); with the
 /// gate the formation waits before the lane and crosses at speed once the obstacle has gone by.
 #[test]
 fn the_crossing_gate_takes_the_formation_across_the_lane_of_a_fast_pacing_obstacle() {
-    let mut s = scenario("fast-pacing");
+    let s = scenario("fast-pacing");
     assert!(s.params.gate.enabled, "on by default");
-    let gated = with_policy(&s, true);
-    assert_eq!(gated.total_collisions(), 0, "{gated:#?}");
-    assert!(gated.reached_goal, "{gated:#?}");
-    s.params.gate.enabled = false;
-    let ungated = with_policy(&s, true);
+    let ungated = clear_with_the_gate_and_run_without(s, |g| g.enabled = false);
     assert!(ungated.total_collisions() > 0, "{ungated:#?}");
     assert!(ungated.shield_infeasible_periods > 0, "{ungated:#?}");
 }
@@ -100,13 +109,9 @@ fn the_crossing_gate_takes_the_formation_across_the_lane_of_a_fast_pacing_obstac
 /// beat it plans the crossing (when, and how far to the side) and nothing touches.
 #[test]
 fn the_crossing_gate_plans_the_crossing_of_a_short_fast_beat() {
-    let mut s = scenario("short-beat");
+    let s = scenario("short-beat");
     assert!(s.params.gate.plan_beat, "on by default");
-    let planned = with_policy(&s, true);
-    assert_eq!(planned.total_collisions(), 0, "{planned:#?}");
-    assert!(planned.reached_goal, "{planned:#?}");
-    s.params.gate.plan_beat = false;
-    let unplanned = with_policy(&s, true);
+    let unplanned = clear_with_the_gate_and_run_without(s, |g| g.plan_beat = false);
     assert!(unplanned.total_collisions() > 0, "{unplanned:#?}");
 }
 
@@ -117,16 +122,12 @@ fn the_crossing_gate_plans_the_crossing_of_a_short_fast_beat() {
 /// walks to; it follows the formation into its lane and under the MP.
 #[test]
 fn the_crossing_gate_takes_a_slow_obstacle_that_turned_back_as_pacing() {
-    let mut s = scenario("slow-pacing");
+    let s = scenario("slow-pacing");
     assert!(
         s.params.gate.moving_above_mps > 0.086,
         "slower than the threshold"
     );
-    let gated = with_policy(&s, true);
-    assert_eq!(gated.total_collisions(), 0, "{gated:#?}");
-    assert!(gated.reached_goal, "{gated:#?}");
-    s.params.gate.plan_beat = false;
-    let left = with_policy(&s, true);
+    let left = clear_with_the_gate_and_run_without(s, |g| g.plan_beat = false);
     assert!(left.total_collisions() > 0, "{left:#?}");
 }
 
