@@ -21,6 +21,11 @@ pub struct NetConfig {
     pub attention_hidden: usize,
     /// Feature extractor widths (policy and critics).
     pub features: Vec<usize>,
+    /// Layer normalisation (without a learned scale and shift) after each hidden layer of the
+    /// critics, before its ReLU (Ball et al. 2023, RLPD; Nauman et al. 2024, BRO): it bounds the
+    /// critics' features, so that Q cannot grow without bound on actions the replay never holds.
+    /// The policy is the paper's either way.
+    pub critic_layer_norm: bool,
 }
 
 impl Default for NetConfig {
@@ -28,6 +33,7 @@ impl Default for NetConfig {
         Self {
             attention_hidden: 64,
             features: vec![128, 256, 256],
+            critic_layer_norm: false,
         }
     }
 }
@@ -52,6 +58,7 @@ pub struct Actor {
 pub struct Critic {
     features: Vec<Linear>,
     q: Linear,
+    layer_norm: bool,
 }
 
 /// The two critics of SAC (clipped double Q).
@@ -80,6 +87,13 @@ fn run_mlp(layers: &[Linear], mut x: Tensor<2>) -> Tensor<2> {
         x = relu(l.forward(x));
     }
     x
+}
+
+/// Each row of `x` less its mean, over its standard deviation (`eps` 1e-5 in the variance).
+fn layer_norm(x: Tensor<2>) -> Tensor<2> {
+    let centred = x.clone().sub(x.mean_dim(1));
+    let var = centred.clone().square().mean_dim(1);
+    centred.div(var.add_scalar(1e-5).sqrt())
 }
 
 impl Actor {
@@ -228,12 +242,20 @@ impl Critic {
         Self {
             features: mlp(STATE_DIM + ACTION_DIM, &cfg.features, device),
             q: LinearConfig::new(last, 1).init(device),
+            layer_norm: cfg.critic_layer_norm,
         }
     }
 
     /// Q for normalised states `[N, 28]` and actions `[N, 8]`: `[N, 1]`.
     pub fn forward(&self, x: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
-        let z = run_mlp(&self.features, Tensor::cat(vec![x, a], 1));
+        let mut z = Tensor::cat(vec![x, a], 1);
+        for l in &self.features {
+            z = l.forward(z);
+            if self.layer_norm {
+                z = layer_norm(z);
+            }
+            z = relu(z);
+        }
         self.q.forward(z)
     }
 
@@ -379,4 +401,49 @@ pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         .convert::<f32>()
         .try_into_vec::<f32>()
         .expect("float tensor")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layer_norm_leaves_each_row_with_zero_mean_and_unit_variance() {
+        let dev = Device::flex();
+        let x = tensor2(vec![1.0, 2.0, 3.0, 6.0, -4.0, 0.0, 0.0, 4.0], 2, 4, &dev);
+        let y = to_vec(layer_norm(x));
+        for row in y.chunks(4) {
+            let mean = row.iter().sum::<f32>() / 4.0;
+            let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / 4.0;
+            assert!(mean.abs() < 1e-6 && (var - 1.0).abs() < 1e-4, "{row:?}");
+        }
+        // The first row, by hand: mean 3, variance 3.5.
+        let want = -2.0 / 3.5f32.sqrt();
+        assert!((y[0] - want).abs() < 1e-5, "{} vs {want}", y[0]);
+    }
+
+    #[test]
+    fn a_layer_normalised_critic_keeps_its_q_bounded_where_the_plain_one_grows() {
+        let dev = Device::flex();
+        let cfg = NetConfig::default();
+        let ln = NetConfig {
+            critic_layer_norm: true,
+            ..NetConfig::default()
+        };
+        let (plain, normed) = (Critic::new(&cfg, &dev), Critic::new(&ln, &dev));
+        let q = |c: &Critic, scale: f32| {
+            let s = tensor2(vec![scale; STATE_DIM], 1, STATE_DIM, &dev);
+            let a = tensor2(vec![scale; ACTION_DIM], 1, ACTION_DIM, &dev);
+            to_vec(c.forward(s, a))[0].abs()
+        };
+        // Inputs ten times larger, both far beyond the biases: a ReLU network's Q grows with
+        // them, a normalised one's first features, and so its Q, stay the same numbers.
+        let (p1, p10) = (q(&plain, 1e3), q(&plain, 1e4));
+        assert!(p10 > 5.0 * p1, "plain: {p1} -> {p10}");
+        let (n1, n10) = (q(&normed, 1e3), q(&normed, 1e4));
+        assert!(
+            (n10 - n1).abs() < 1e-2 * n1.max(1.0),
+            "normalised: {n1} -> {n10}"
+        );
+    }
 }

@@ -1,14 +1,28 @@
 //! SAC learns: on a one-step problem whose reward is the first action component, the critics
 //! learn Q and the policy's mean moves to the best action (this fails if the policy gradient
-//! does not flow through the critics).
+//! does not flow through the critics), with the paper's critics and with layer-normalised ones.
 
+use cdpr_train::nets::NetConfig;
 use cdpr_train::sac::{Replay, Sac, SacConfig, Transition};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 #[test]
 fn the_policy_climbs_the_critic() {
+    climbs(false);
+}
+
+#[test]
+fn the_policy_climbs_a_layer_normalised_critic() {
+    climbs(true);
+}
+
+fn climbs(critic_layer_norm: bool) {
     let cfg = SacConfig {
+        net: NetConfig {
+            critic_layer_norm,
+            ..NetConfig::default()
+        },
         batch: 64,
         replay_capacity: 4096,
         lr: 1e-3,
