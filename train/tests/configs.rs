@@ -50,6 +50,30 @@ fn the_plain_sac_configuration_has_no_teacher_and_the_papers_budget() {
 }
 
 #[test]
+fn the_committed_plain_sac_records_were_trained_with_the_shipped_configuration() {
+    // `cdpr train --stages S --config config/sac-scratch.toml` reproduces them: the records'
+    // settings are the file's, both strategies with the same seed and budget.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let shipped = read_config(&root.join("config/sac-scratch.toml")).expect("shipped config");
+    for (file, stages) in [
+        ("models/sac-scratch.json", 2),
+        ("models/sac-scratch-one-stage.json", 1),
+    ] {
+        let text = std::fs::read_to_string(root.join(file)).expect("record");
+        let record: cdpr_train::record::TrainSummary =
+            serde_json::from_str(&text).unwrap_or_else(|e| panic!("{file}: {e}"));
+        let mut want = shipped.clone();
+        want.stages = stages;
+        assert_eq!(record.config, want, "{file}");
+        assert!(
+            record.episodes <= 50_001,
+            "{file}: {} episodes",
+            record.episodes
+        );
+    }
+}
+
+#[test]
 fn every_shipped_teacher_config_parses() {
     let files = tomls("config", "detour-");
     assert!(!files.is_empty());
