@@ -82,9 +82,14 @@ fn mlp(d_in: usize, widths: &[usize], device: &Device) -> Vec<Linear> {
         .collect()
 }
 
-fn run_mlp(layers: &[Linear], mut x: Tensor<2>) -> Tensor<2> {
+/// The layers in turn, each followed by its ReLU, and by [`layer_norm`] before it if `normalise`.
+fn run_mlp(layers: &[Linear], mut x: Tensor<2>, normalise: bool) -> Tensor<2> {
     for l in layers {
-        x = relu(l.forward(x));
+        x = l.forward(x);
+        if normalise {
+            x = layer_norm(x);
+        }
+        x = relu(x);
     }
     x
 }
@@ -113,7 +118,7 @@ impl Actor {
     pub fn forward(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let h = relu(self.attention_1.forward(x.clone()));
         let w = softmax(self.attention_2.forward(h), 1).mul_scalar(ATTENTION_GAIN);
-        let z = run_mlp(&self.features, x.mul(w));
+        let z = run_mlp(&self.features, x.mul(w), false);
         let mean = self.mean.forward(z.clone());
         let log_std = self.log_std.forward(z).clamp(LOG_STD_MIN, LOG_STD_MAX);
         (mean, log_std)
@@ -248,14 +253,7 @@ impl Critic {
 
     /// Q for normalised states `[N, 28]` and actions `[N, 8]`: `[N, 1]`.
     pub fn forward(&self, x: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
-        let mut z = Tensor::cat(vec![x, a], 1);
-        for l in &self.features {
-            z = l.forward(z);
-            if self.layer_norm {
-                z = layer_norm(z);
-            }
-            z = relu(z);
-        }
+        let z = run_mlp(&self.features, Tensor::cat(vec![x, a], 1), self.layer_norm);
         self.q.forward(z)
     }
 
